@@ -1,0 +1,1 @@
+# Hydra config tree of tsopt; installed as the package ``tsopt.conf`` (see pyproject.toml).

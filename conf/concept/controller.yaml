@@ -1,0 +1,7 @@
+# controller optimization (paper section 1, 4.3): the free parameter groups.
+defaults:
+  - concept_schema
+  - _self_
+
+name: controller
+groups: [control]

@@ -1,0 +1,6 @@
+# Gradient method: forward (see tsopt.sensitivity).
+defaults:
+  - sensitivity_schema
+  - _self_
+
+method: forward

@@ -1,0 +1,105 @@
+"""Every config group composes and instantiates; typos and unknown choices are errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_module
+from hydra.errors import ConfigCompositionException, MissingConfigException
+from hydra.utils import instantiate
+
+import tsopt
+from tsopt.config import register_configs
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+
+
+def _choices(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+@pytest.fixture(scope="module", autouse=True)
+def hydra_ctx():
+    register_configs()
+    with initialize_config_module(config_module="tsopt.conf", version_base=None):
+        yield
+
+
+def test_groups_listed_in_design_exist():
+    for group in ("system", "concept", "optimizer", "sensitivity", "solver", "experiment"):
+        assert _choices(group), f"conf/{group}/ has no config"
+
+
+@pytest.mark.parametrize("choice", _choices("system"))
+def test_system_composes_and_instantiates(choice):
+    cfg = compose("config", overrides=[f"system={choice}"])
+    system = instantiate(cfg.system.model)
+    criterion = instantiate(cfg.system.criterion)
+    assert isinstance(system, tsopt.AbstractSystem)
+    assert isinstance(criterion, tsopt.AbstractCriterion)
+
+
+@pytest.mark.parametrize("choice", _choices("optimizer"))
+def test_optimizer_composes_and_instantiates(choice):
+    cfg = compose("config", overrides=[f"optimizer={choice}"])
+    opt = instantiate(cfg.optimizer)
+    assert opt.name == choice
+
+
+@pytest.mark.parametrize("choice", _choices("solver"))
+def test_solver_composes_and_instantiates(choice):
+    cfg = compose("config", overrides=[f"solver={choice}"])
+    assert isinstance(instantiate(cfg.solver), tsopt.Solver)
+
+
+@pytest.mark.parametrize("choice", _choices("concept"))
+def test_concept_composes_and_frees_its_groups(choice):
+    cfg = compose("config", overrides=[f"concept={choice}"])
+    system = instantiate(cfg.system.model)
+    space = tsopt.DesignSpace(system, cfg.concept.groups)
+    assert cfg.concept.name == choice
+    assert space.names == tsopt.DesignSpace.for_concept(system, choice).names
+
+
+@pytest.mark.parametrize("choice", _choices("sensitivity"))
+def test_sensitivity_composes(choice):
+    cfg = compose("config", overrides=[f"sensitivity={choice}"])
+    assert cfg.sensitivity.method == choice
+
+
+@pytest.mark.parametrize("choice", _choices("experiment"))
+def test_experiment_composes(choice):
+    cfg = compose("config", overrides=[f"experiment={choice}"])
+    assert cfg.experiment_name == choice
+    for name, node in cfg.benchmark.optimizer_configs.items():
+        assert instantiate(node).name == name
+
+
+def test_benchmark_narrowing_overrides():
+    cfg = compose("config", overrides=["experiment=pendulum_benchmark", "benchmark.concepts=[global]",
+                                       "benchmark.optimizers=[lbfgsb]"])
+    assert list(cfg.benchmark.concepts) == ["global"]
+    assert list(cfg.benchmark.optimizers) == ["lbfgsb"]
+
+
+def test_misspelled_key_is_an_error_naming_it():
+    with pytest.raises(ConfigCompositionException) as err:
+        compose("config", overrides=["system.model.cc=3"])
+    assert "cc" in str(err.value.__cause__) or "cc" in str(err.value)
+
+
+def test_misspelled_optimizer_option_is_an_error():
+    with pytest.raises(ConfigCompositionException):
+        compose("config", overrides=["optimizer=cmaes", "optimizer.sigma=0.3"])
+
+
+def test_unknown_choice_is_an_error_naming_it():
+    with pytest.raises(MissingConfigException) as err:
+        compose("config", overrides=["optimizer=foo"])
+    assert "foo" in str(err.value)
+
+
+def test_wrong_type_is_an_error():
+    with pytest.raises(ConfigCompositionException):
+        compose("config", overrides=["solver.rtol=tight"])

@@ -1,0 +1,104 @@
+"""run(cfg): smoke runs of the benchmark and single runs with tiny budgets; the full one is slow."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from hydra import compose, initialize_config_module
+
+import tsopt
+from tsopt.config import register_configs
+from tsopt.study import run
+
+TINY = [
+    "system.model.t_end=4",
+    "benchmark.optimizer_configs.lbfgsb.maxiter=2",
+    "benchmark.optimizer_configs.cmaes.maxiter=2",
+    "benchmark.optimizer_configs.cmaes.popsize=4",
+    "plot_points=101",
+    "progress=false",
+]
+RUN_KEYS = {"concept", "optimizer", "params", "psi", "psi_initial", "n_simulations", "n_gradients", "wall_s",
+            "stop_reason", "feasible", "history"}
+
+
+def _cfg(overrides):
+    register_configs()
+    with initialize_config_module(config_module="tsopt.conf", version_base=None):
+        return compose("config", overrides=overrides)
+
+
+def test_benchmark_smoke(tmp_path):
+    record = run(_cfg(["experiment=pendulum_benchmark", *TINY]), output_dir=tmp_path)
+    on_disk = json.loads((tmp_path / "results.json").read_text())
+    assert on_disk == json.loads(json.dumps(record))
+    assert on_disk["experiment"] == "pendulum_benchmark"
+    runs = on_disk["runs"]
+    assert [(r["concept"], r["optimizer"]) for r in runs] == [
+        (c, o) for c in ("controller", "structural", "global") for o in ("lbfgsb", "cmaes")
+    ]
+    for r in runs:
+        assert RUN_KEYS <= set(r)
+        assert set(r["params"]) == {"c", "d", "k"}
+        assert r["feasible"] is True
+        assert r["n_simulations"] > 0 and r["history"]
+        assert r["psi"] <= r["psi_initial"] + 1e-12
+        if r["concept"] == "controller":  # frozen parameters stay at Table 3's values
+            assert (r["params"]["c"], r["params"]["d"]) == (20.0, 1.0)
+        if r["concept"] == "structural":
+            assert r["params"]["k"] == 1.0
+        if r["optimizer"] == "lbfgsb":
+            assert r["n_gradients"] > 0
+    table = (tmp_path / "results.md").read_text()
+    assert "Paper, Table 4" in table and table.count("| global |") == 3
+    for name in ("fig7_original.png", "fig8_optimized.png", "convergence.png", "trajectories.npz"):
+        assert (tmp_path / name).stat().st_size > 0
+
+
+def test_benchmark_narrowed(tmp_path):
+    record = run(_cfg(["experiment=pendulum_benchmark", *TINY, "benchmark.concepts=[global]",
+                       "benchmark.optimizers=[lbfgsb]", "figures=false"]), output_dir=tmp_path)
+    assert [(r["concept"], r["optimizer"]) for r in record["runs"]] == [("global", "lbfgsb")]
+
+
+def test_single_run(tmp_path):
+    record = run(_cfg(["system=pendulum", "concept=structural", "optimizer=cmaes", "optimizer.maxiter=2",
+                       "optimizer.popsize=4", "system.model.t_end=4", "figures=false", "progress=false"]),
+                 output_dir=tmp_path)
+    (r,) = record["runs"]
+    assert (r["concept"], r["optimizer"]) == ("structural", "cmaes")
+    assert (tmp_path / "results.md").exists()
+
+
+def test_unknown_benchmark_concept_names_it(tmp_path):
+    with pytest.raises(ValueError, match="foo"):
+        run(_cfg(["experiment=pendulum_benchmark", *TINY, "benchmark.concepts=[foo]"]), output_dir=tmp_path)
+
+
+def test_adjoint_needs_torchdiffeq_solver(tmp_path):
+    with pytest.raises(ValueError, match="dopri8"):
+        run(_cfg(["sensitivity=adjoint", "system.model.t_end=4"]), output_dir=tmp_path)
+
+
+def test_readme_api_example_runs():
+    # The README's Python API example with shrunken budgets and horizon.
+    system = tsopt.ElasticPendulum(t_end=4.0)
+    criterion = tsopt.SquaredStateIntegral("theta")
+    for concept in ["controller", "structural", "global"]:
+        space = tsopt.DesignSpace.for_concept(system, concept)
+        problem = tsopt.DesignProblem(system, criterion, space, sensitivity="forward", name=concept)
+        for optimizer in [tsopt.LBFGSB(maxiter=2), tsopt.CMAES(seed=1, maxiter=2, popsize=4)]:
+            result = optimizer.minimize(problem)
+            assert result.psi <= result.psi_initial + 1e-12
+            assert result.concept == concept and result.optimizer == optimizer.name
+
+
+@pytest.mark.slow
+def test_full_benchmark(tmp_path):
+    record = run(_cfg(["experiment=pendulum_benchmark", "progress=false"]), output_dir=tmp_path)
+    for r in record["runs"]:
+        assert r["feasible"]
+        assert r["psi_tight"] < r["psi_initial_tight"]
+        best = [h["psi_best"] for h in r["history"]]
+        assert all(b <= a + 1e-15 for a, b in zip(best, best[1:]))

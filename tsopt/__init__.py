@@ -1,0 +1,23 @@
+"""tsopt: differentiable-physics optimization of nonlinear structural vibration control.
+
+The public API; see the README for a walk-through.
+"""
+
+from tsopt.criteria import AbstractCriterion, SquaredStateIntegral, WeightedSum
+from tsopt.dynamics import AbstractStandardFormSystem, AbstractSystem
+from tsopt.optim import (
+    CMAES, LBFGSB, SLSQP, DesignProblem, OptimizationResult, get_optimizer, minimize_lockstep,
+)
+from tsopt.params import CONCEPTS, BoundedParameter, DesignSpace
+from tsopt.sensitivity import value_and_grad
+from tsopt.simulate import Solver, Trajectory, simulate
+from tsopt.systems import ElasticPendulum, get_system
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AbstractCriterion", "AbstractStandardFormSystem", "AbstractSystem", "BoundedParameter", "CMAES",
+    "CONCEPTS", "DesignProblem", "DesignSpace", "ElasticPendulum", "LBFGSB", "OptimizationResult",
+    "SLSQP", "Solver", "SquaredStateIntegral", "Trajectory", "WeightedSum", "get_optimizer",
+    "get_system", "minimize_lockstep", "simulate", "value_and_grad", "__version__",
+]

@@ -1,0 +1,14 @@
+"""Design problems and the optimizers that solve them."""
+
+from tsopt.optim.optimizers import (
+    CMAES, LBFGSB, OPTIMIZERS, SLSQP, AbstractOptimizer, CMAESRun, get_optimizer,
+    minimize_lockstep, register_optimizer,
+)
+from tsopt.optim.problem import DEFAULT_FAILURE_PENALTY, DesignProblem, evaluate_many
+from tsopt.optim.result import OptimizationResult
+
+__all__ = [
+    "AbstractOptimizer", "CMAES", "CMAESRun", "DEFAULT_FAILURE_PENALTY", "DesignProblem", "LBFGSB",
+    "OPTIMIZERS", "OptimizationResult", "SLSQP", "evaluate_many", "get_optimizer", "minimize_lockstep",
+    "register_optimizer",
+]

@@ -1,0 +1,269 @@
+"""Optimizers on a :class:`DesignProblem`: L-BFGS-B and SLSQP (scipy), CMA-ES (pycma).
+
+All work on the same scaled coordinates and return one :class:`OptimizationResult`. CMA-ES
+speaks ask / tell / stop / result (pycma's interface) and evaluates each generation's whole
+population in one batched simulation; :func:`minimize_lockstep` advances several CMA-ES runs
+together so that their populations share that solve.
+"""
+
+from __future__ import annotations
+
+import abc
+import logging
+import math
+import time
+from collections.abc import Sequence
+
+import cma
+import numpy as np
+from scipy.optimize import minimize
+
+from tsopt.optim.problem import DesignProblem, evaluate_many
+from tsopt.optim.result import OptimizationResult
+
+log = logging.getLogger("tsopt")
+
+
+def _positive_int(owner: str, key: str, value) -> int:
+    if int(value) != value or value < 1:
+        raise ValueError(f"{owner}.{key}={value} must be an integer >= 1")
+    return int(value)
+
+
+def _feasible(x: np.ndarray, psi: float, problem: DesignProblem) -> bool:
+    inside = bool(np.all(x >= -1e-12) and np.all(x <= 1 + 1e-12))
+    return inside and math.isfinite(psi) and psi < problem.failure_penalty
+
+
+class AbstractOptimizer(abc.ABC):
+    """An optimizer: ``minimize(problem, x0=None) -> OptimizationResult``."""
+
+    name: str = ""
+
+    @abc.abstractmethod
+    def minimize(self, problem: DesignProblem, x0: np.ndarray | None = None) -> OptimizationResult:
+        """Minimize psi from ``x0`` (scaled; default the nominal design)."""
+
+    def _record(self, problem, x, psi, psi0, t0, stop, history, seed=None) -> OptimizationResult:
+        x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
+        return OptimizationResult(
+            concept=problem.name, optimizer=self.name, params=problem.params(x), x=x.tolist(),
+            psi=float(psi), psi_initial=float(psi0), n_simulations=problem.n_simulations,
+            n_gradients=problem.n_gradients, wall_s=time.perf_counter() - t0, stop_reason=stop,
+            feasible=_feasible(x, float(psi), problem), history=history, n_failed=problem.n_failed,
+            failure_reasons=dict(problem.failure_reasons), seed=seed,
+        )
+
+
+class _ScipyGradient(AbstractOptimizer):
+    """Shared driver of the gradient-based scipy methods (exact torch gradients, jac=True)."""
+
+    method = ""
+
+    def __init__(self, maxiter: int = 100, ftol: float = 1e-9, gtol: float = 1e-6, maxfun: int = 150) -> None:
+        self.maxiter = _positive_int(self.name, "maxiter", maxiter)
+        self.maxfun = _positive_int(self.name, "maxfun", maxfun)
+        self.ftol, self.gtol = float(ftol), float(gtol)
+
+    def _options(self) -> dict:
+        return {"maxiter": self.maxiter, "ftol": self.ftol}
+
+    def minimize(self, problem, x0=None):
+        x0 = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
+        problem.reset_counters()
+        t0 = time.perf_counter()
+        state = {"psi0": None, "best": math.inf, "x": x0.copy(), "it": 0}
+        history: list[dict] = []
+
+        def fun(u):
+            if problem.n_gradients >= self.maxfun:
+                raise _Budget()
+            psi, g = problem.value_and_grad(u)
+            if state["psi0"] is None:
+                state["psi0"] = psi
+                history.append({"iteration": 0, "n_simulations": problem.n_simulations, "psi_best": psi})
+            if psi < state["best"]:
+                state["best"], state["x"] = psi, np.array(u, dtype=float)
+            return psi, g
+
+        def callback(*args):
+            state["it"] += 1
+            history.append({"iteration": state["it"], "n_simulations": problem.n_simulations, "psi_best": state["best"]})
+            log.info(
+                "[%s %s] iter %3d  sims %4d  best psi %.10g  (%.1f s)", problem.name, self.name,
+                state["it"], problem.n_simulations, state["best"], time.perf_counter() - t0,
+            )
+
+        try:
+            res = minimize(
+                fun, x0, jac=True, method=self.method, bounds=problem.space.unit_bounds(),
+                callback=callback, options=self._options(),
+            )
+            stop = str(res.message)
+        except _Budget:
+            stop = f"maxfun={self.maxfun} gradient evaluations reached"
+        return self._record(problem, state["x"], state["best"], state["psi0"], t0, stop, history)
+
+
+class _Budget(Exception):
+    pass
+
+
+class LBFGSB(_ScipyGradient):
+    """``scipy.optimize.minimize(method="L-BFGS-B", jac=True, bounds=unit box)``.
+
+    Args:
+        maxiter: iterations. maxfun: value+gradient evaluations.
+        ftol, gtol: scipy's relative-reduction and projected-gradient tolerances (scaled units).
+    """
+
+    name = "lbfgsb"
+    method = "L-BFGS-B"
+
+    def _options(self):
+        return {"maxiter": self.maxiter, "ftol": self.ftol, "gtol": self.gtol, "maxfun": self.maxfun}
+
+
+class SLSQP(_ScipyGradient):
+    """Sequential quadratic programming, ``scipy.optimize.minimize(method="SLSQP")``.
+
+    The paper's deterministic optimizer is an SQP method (NLPQL, Schittkowski); SLSQP is its
+    scipy counterpart.
+    """
+
+    name = "slsqp"
+    method = "SLSQP"
+
+
+class CMAES(AbstractOptimizer):
+    """CMA-ES (the ``cma`` package) on the unit box with pycma's own bound handling.
+
+    Args:
+        sigma0: initial step size in scaled units (pycma advises ~1/4 of the box).
+        popsize: population size (``None``: pycma's default ``4 + 3 ln h``).
+        maxiter: generations. tolfun, tolx: pycma's stop tolerances.
+        seed: random seed (>= 1); the same seed gives the same run.
+        max_simulations: stop after this many simulations (``None``: no limit).
+    """
+
+    name = "cmaes"
+
+    def __init__(
+        self, sigma0: float = 0.25, popsize: int | None = None, maxiter: int = 150,
+        tolfun: float = 1e-9, tolx: float = 1e-6, seed: int = 1, max_simulations: int | None = None,
+    ) -> None:
+        if not 0 < float(sigma0) <= 1:
+            raise ValueError(f"cmaes.sigma0={sigma0} must be in (0, 1] (scaled units)")
+        self.sigma0 = float(sigma0)
+        self.popsize = None if popsize is None else _positive_int("cmaes", "popsize", popsize)
+        self.maxiter = _positive_int("cmaes", "maxiter", maxiter)
+        self.tolfun, self.tolx = float(tolfun), float(tolx)
+        self.seed = _positive_int("cmaes", "seed", seed)
+        self.max_simulations = max_simulations
+
+    def begin(self, problem: DesignProblem, x0: np.ndarray | None = None) -> CMAESRun:
+        """Start a run (ask / tell / stop / result)."""
+        return CMAESRun(self, problem, x0)
+
+    def minimize(self, problem, x0=None):
+        return minimize_lockstep([self.begin(problem, x0)])[0]
+
+
+class CMAESRun:
+    """One CMA-ES run in ask / tell form (see :class:`CMAES`)."""
+
+    def __init__(self, opt: CMAES, problem: DesignProblem, x0=None) -> None:
+        self.opt, self.problem = opt, problem
+        self.x0 = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
+        h = problem.dim
+        opts = {
+            "bounds": [[0.0] * h, [1.0] * h], "seed": opt.seed, "maxiter": opt.maxiter,
+            "tolfun": opt.tolfun, "tolx": opt.tolx, "verbose": -9, "verb_disp": 0, "verb_log": 0,
+        }
+        if opt.popsize:
+            opts["popsize"] = opt.popsize
+        problem.reset_counters()
+        self.es = cma.CMAEvolutionStrategy(self.x0.tolist(), opt.sigma0, opts)
+        self.t0 = time.perf_counter()
+        self.psi0: float | None = None
+        self.history: list[dict] = []
+        self.best, self.xbest = math.inf, self.x0.copy()
+
+    def ask(self) -> np.ndarray:
+        return np.array(self.es.ask())
+
+    def tell(self, X: np.ndarray, psi: np.ndarray) -> None:
+        self.es.tell(list(X), [float(v) for v in psi])
+        i = int(np.argmin(psi))
+        if psi[i] < self.best:
+            self.best, self.xbest = float(psi[i]), np.array(X[i])
+        gen = self.es.countiter
+        self.history.append({"iteration": gen, "n_simulations": self.problem.n_simulations, "psi_best": self.best})
+        log.info(
+            "[%s cmaes] gen %3d  sims %4d  best psi %.10g  sigma %.2e  (%.1f s)", self.problem.name, gen,
+            self.problem.n_simulations, self.best, self.es.sigma, time.perf_counter() - self.t0,
+        )
+
+    def start_value(self, psi0: float) -> None:
+        """Record psi of the start (evaluated by the driver); the run's clock starts here."""
+        self.psi0 = float(psi0)
+        if psi0 < self.best:
+            self.best = float(psi0)
+        self.history.append({"iteration": 0, "n_simulations": self.problem.n_simulations, "psi_best": self.best})
+
+    def stop(self) -> dict:
+        st = dict(self.es.stop())
+        ms = self.opt.max_simulations
+        if ms is not None and self.problem.n_simulations >= ms:
+            st["max_simulations"] = ms
+        return st
+
+    def result(self) -> OptimizationResult:
+        stop = ", ".join(f"{k}={v}" for k, v in self.stop().items()) or "not stopped"
+        return self.opt._record(
+            self.problem, self.xbest, self.best, self.psi0, self.t0, stop, self.history, seed=self.opt.seed
+        )
+
+
+def _shareable(runs: Sequence[CMAESRun]) -> bool:
+    p0 = runs[0].problem
+    return all(r.problem.system is p0.system and r.problem.criterion is p0.criterion and r.problem.solver == p0.solver for r in runs)
+
+
+def minimize_lockstep(runs: Sequence[CMAESRun]) -> list[OptimizationResult]:
+    """Advance CMA-ES runs together; each generation of all runs is one batched simulation.
+
+    Runs whose problems do not share system, criterion and solver are evaluated per run.
+    """
+    def evaluate(active, X):
+        if _shareable(active):
+            return evaluate_many([r.problem for r in active], X)
+        return [r.problem.evaluate(x) for r, x in zip(active, X)]
+
+    t0 = time.perf_counter()
+    for r in runs:
+        r.t0 = t0
+    for r, psi0 in zip(runs, evaluate(list(runs), [r.x0[None] for r in runs])):
+        r.start_value(psi0[0])
+    while True:
+        active = [r for r in runs if not r.stop()]
+        if not active:
+            break
+        X = [r.ask() for r in active]
+        for r, x, f in zip(active, X, evaluate(active, X)):
+            r.tell(x, f)
+    return [r.result() for r in runs]
+
+
+OPTIMIZERS = {"lbfgsb": LBFGSB, "slsqp": SLSQP, "cmaes": CMAES}
+
+
+def get_optimizer(name: str, **kwargs) -> AbstractOptimizer:
+    """Build a registered optimizer by name; raises ``KeyError`` listing the known ones."""
+    if name not in OPTIMIZERS:
+        raise KeyError(f"unknown optimizer '{name}'; known: {sorted(OPTIMIZERS)}")
+    return OPTIMIZERS[name](**kwargs)
+
+
+def register_optimizer(name: str, cls) -> None:
+    OPTIMIZERS[name] = cls

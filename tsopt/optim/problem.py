@@ -1,0 +1,139 @@
+"""The design problem every optimizer sees: one object, one scaled coordinate system."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from tsopt.criteria import AbstractCriterion
+from tsopt.dynamics.base import AbstractSystem
+from tsopt.params import DesignSpace
+from tsopt.sensitivity import METHODS, Evaluation, full_params, value_and_grad
+from tsopt.simulate import Solver, simulate
+
+log = logging.getLogger("tsopt")
+
+#: Value a failed design gets: finite so that CMA-ES never sees NaN, far above any real psi so
+#: it ranks last, and L-BFGS-B's line search backs off from it.
+DEFAULT_FAILURE_PENALTY = 1e10
+
+
+class DesignProblem:
+    """System + criterion + design space + solver + sensitivity method.
+
+    Optimizers call :meth:`evaluate` (a batch of scaled designs, values only) and
+    :meth:`value_and_grad` (one design, value and gradient). Both count simulations; failed
+    designs get ``failure_penalty`` and are counted in ``n_failed``.
+
+    Args:
+        system, criterion: the model and psi.
+        space: the free parameters (the concept).
+        solver: integrator settings for the optimization.
+        sensitivity: one of :data:`tsopt.sensitivity.METHODS`.
+        fd_step: step in scaled coordinates for ``sensitivity="fd"``.
+        failure_penalty: psi reported for failed designs.
+        name: a label for logs and results (e.g. the concept).
+    """
+
+    def __init__(
+        self,
+        system: AbstractSystem,
+        criterion: AbstractCriterion,
+        space: DesignSpace,
+        solver: Solver | None = None,
+        sensitivity: str = "forward",
+        fd_step: float = 1e-4,
+        failure_penalty: float = DEFAULT_FAILURE_PENALTY,
+        name: str = "",
+    ) -> None:
+        if sensitivity not in METHODS:
+            raise ValueError(f"sensitivity method '{sensitivity}' is unknown; allowed: {list(METHODS)}")
+        self.system, self.criterion, self.space = system, criterion, space
+        self.solver = solver or Solver()
+        self.sensitivity = sensitivity
+        self.fd_step = fd_step
+        self.failure_penalty = float(failure_penalty)
+        self.name = name
+        self.reset_counters()
+
+    def reset_counters(self) -> None:
+        self.n_simulations = 0
+        self.n_gradients = 0
+        self.n_failed = 0
+        self.failure_reasons: dict[str, int] = {}
+
+    @property
+    def dim(self) -> int:
+        return self.space.dim
+
+    def _account(self, failed: np.ndarray, reasons: Sequence[str], n_sim: int) -> None:
+        self.n_simulations += n_sim
+        self.n_failed += int(np.sum(failed))
+        for r, f in zip(reasons, failed):
+            if f:
+                self.failure_reasons[r] = self.failure_reasons.get(r, 0) + 1
+
+    def evaluate(self, U) -> np.ndarray:
+        """psi of a batch of scaled designs ``(B, h)`` in one solve; failed ones penalized."""
+        return evaluate_many([self], [U])[0]
+
+    def value_and_grad(self, u) -> tuple[float, np.ndarray]:
+        """psi and d psi / d u of one scaled design ``(h,)``."""
+        ev = value_and_grad(
+            self.system, self.criterion, self.space, np.asarray(u, dtype=float), self.solver,
+            self.sensitivity, self.fd_step,
+        )
+        self._account(ev.failed, ev.reasons, ev.n_simulations)
+        self.n_gradients += 1
+        if ev.failed[0]:
+            return self.failure_penalty, np.zeros(self.dim)
+        return float(ev.psi[0]), ev.grad[0]
+
+    def evaluate_with_grad(self, U) -> Evaluation:
+        """Values and gradients of a batch of designs (e.g. multi-start) in one solve."""
+        ev = value_and_grad(self.system, self.criterion, self.space, U, self.solver, self.sensitivity, self.fd_step)
+        self._account(ev.failed, ev.reasons, ev.n_simulations)
+        self.n_gradients += len(ev.psi)
+        return ev
+
+    def params(self, u) -> dict[str, float]:
+        """All design parameters (physical, frozen at nominal) for one scaled design."""
+        return self.space.physical(u)
+
+    def psi_at(self, u, solver: Solver) -> float:
+        """psi of one design with another solver (e.g. a tight re-evaluation); not counted."""
+        tr = simulate(self.system, self.criterion, full_params(self.space, np.asarray(u)[None]), solver=solver)
+        return float(tr.psi[0])
+
+
+def evaluate_many(problems: Sequence[DesignProblem], Us: Sequence) -> list[np.ndarray]:
+    """Evaluate batches of several problems that share system, criterion and solver in ONE solve.
+
+    This is how the CMA-ES runs of the three concepts advance in lockstep: their populations
+    are concatenated into one batch (frozen parameters at their nominal values per member).
+    """
+    first = problems[0]
+    for pr in problems[1:]:
+        if pr.system is not first.system or pr.criterion is not first.criterion or pr.solver != first.solver:
+            raise ValueError("evaluate_many needs problems that share system, criterion and solver")
+    Us = [np.atleast_2d(np.asarray(U, dtype=np.float64)) for U in Us]
+    parts = [full_params(pr.space, U) for pr, U in zip(problems, Us)]
+    names = list(parts[0])
+    sizes = [len(U) for U in Us]
+    merged = {k: torch.cat([part[k].expand(n) for part, n in zip(parts, sizes)]) for k in names}
+    t0 = time.perf_counter()
+    tr = simulate(first.system, first.criterion, merged, solver=first.solver)
+    log.debug("batched solve of %d designs in %.2f s (%d rhs calls)", sum(sizes), time.perf_counter() - t0, tr.nfev)
+    psi = tr.psi.cpu().numpy()
+    failed = tr.failed.cpu().numpy()
+    out, i = [], 0
+    for pr, n in zip(problems, sizes):
+        f = failed[i : i + n]
+        pr._account(f, tr.reasons[i : i + n], n)
+        out.append(np.where(f, pr.failure_penalty, psi[i : i + n]))
+        i += n
+    return out

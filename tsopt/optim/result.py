@@ -1,0 +1,51 @@
+"""The one result record every optimization run returns."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+
+@dataclass
+class OptimizationResult:
+    """Outcome of one optimization run.
+
+    Attributes:
+        concept, optimizer: labels (``controller|structural|global``, ``lbfgsb|cmaes``).
+        params: all design parameters in physical units (frozen ones at nominal).
+        x: the optimal scaled design (free parameters only).
+        psi: criterion at the optimum (optimization tolerances).
+        psi_initial: criterion at the start.
+        psi_tight, psi_initial_tight: the same re-evaluated at tight tolerances (or None).
+        n_simulations: designs simulated; n_gradients: gradient evaluations.
+        n_failed: simulations that failed (penalized), failure_reasons: counts per reason.
+        wall_s: wall time (s). stop_reason: why it stopped. feasible: optimum inside bounds.
+        history: per iteration ``{"iteration", "n_simulations", "psi_best"}``.
+    """
+
+    concept: str
+    optimizer: str
+    params: dict[str, float]
+    x: list[float]
+    psi: float
+    psi_initial: float
+    n_simulations: int
+    n_gradients: int
+    wall_s: float
+    stop_reason: str
+    feasible: bool
+    history: list[dict] = field(default_factory=list)
+    n_failed: int = 0
+    failure_reasons: dict[str, int] = field(default_factory=dict)
+    psi_tight: float | None = None
+    psi_initial_tight: float | None = None
+    seed: int | None = None
+
+    def to_dict(self) -> dict:
+        def clean(v):
+            if isinstance(v, float) and not math.isfinite(v):
+                return None
+            return v
+
+        d = asdict(self)
+        return {k: clean(v) for k, v in d.items()}

@@ -1,0 +1,230 @@
+"""Bounded design parameters, parameter groups and the scaled design space.
+
+The physical value of a design variable is an ``nn.Parameter``; its bounds are buffers beside
+it. Optimizers never see physical values: they work on one float64 vector scaled to [0, 1] per
+free parameter (pycma's advice on ``sigma0``: one standard deviation should mean the same in
+every coordinate), and :class:`DesignSpace` maps between the two.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+#: Parameter groups known to the design space, and which groups each concept frees.
+GROUPS = ("structural", "control")
+CONCEPTS: dict[str, tuple[str, ...]] = {
+    "controller": ("control",),
+    "structural": ("structural",),
+    "global": ("structural", "control"),
+}
+
+
+class BoundedParameter(nn.Module):
+    """A design variable: a physical value with bounds, a unit and a group tag.
+
+    Args:
+        value: nominal physical value (the start of an optimization).
+        lower: lower bound, same unit as ``value``.
+        upper: upper bound, same unit as ``value``.
+        unit: SI unit, for tables and plots (e.g. ``"N/m"``).
+        group: ``"structural"`` or ``"control"``; selects the concept that frees it.
+        name: display name; the owning module's attribute path is used when empty.
+
+    Raises:
+        ValueError: if ``lower >= upper``, the value lies outside the bounds, or the group is
+            unknown. The message names the parameter.
+    """
+
+    def __init__(
+        self,
+        value: float,
+        lower: float,
+        upper: float,
+        unit: str = "",
+        group: str = "structural",
+        name: str = "",
+    ) -> None:
+        super().__init__()
+        label = name or "<unnamed>"
+        for what, v in (("value", value), ("lower", lower), ("upper", upper)):
+            if not math.isfinite(float(v)):
+                raise ValueError(f"design parameter '{label}': {what}={v} must be finite")
+        if not float(lower) < float(upper):
+            raise ValueError(
+                f"design parameter '{label}': lower bound {lower} must be < upper bound {upper}"
+            )
+        if not float(lower) <= float(value) <= float(upper):
+            raise ValueError(
+                f"design parameter '{label}': nominal value {value} lies outside its bounds "
+                f"[{lower}, {upper}]"
+            )
+        if group not in GROUPS:
+            raise ValueError(
+                f"design parameter '{label}': group '{group}' is unknown; allowed: {list(GROUPS)}"
+            )
+        dtype = torch.float64  # physics is float64 whatever the default dtype
+        self.value = nn.Parameter(torch.tensor(float(value), dtype=dtype))
+        self.register_buffer("lower", torch.tensor(float(lower), dtype=dtype))
+        self.register_buffer("upper", torch.tensor(float(upper), dtype=dtype))
+        self.register_buffer("nominal", torch.tensor(float(value), dtype=dtype))
+        self.unit = unit
+        self.group = group
+        self.name = name
+
+    def extra_repr(self) -> str:
+        return (
+            f"value={self.value.item():g}, bounds=[{self.lower.item():g}, {self.upper.item():g}], "
+            f"unit='{self.unit}', group='{self.group}'"
+        )
+
+
+def design_parameters(module: nn.Module) -> dict[str, BoundedParameter]:
+    """All design parameters of ``module``, keyed by their attribute path (e.g. ``"c"``)."""
+    out = {}
+    for path, sub in module.named_modules():
+        if isinstance(sub, BoundedParameter):
+            if not sub.name:
+                sub.name = path
+            out[path] = sub
+    return out
+
+
+def parameter_values(
+    module: nn.Module, overrides: Mapping[str, torch.Tensor] | None = None
+) -> dict[str, torch.Tensor]:
+    """Physical values of every design parameter, with ``overrides`` taking precedence.
+
+    Overrides may carry a leading batch dimension ``(B,)``; the others are 0-d tensors that
+    broadcast against it.
+    """
+    values = {path: p.value for path, p in design_parameters(module).items()}
+    if overrides:
+        unknown = set(overrides) - set(values)
+        if unknown:
+            raise KeyError(
+                f"unknown design parameter(s) {sorted(unknown)}; known: {sorted(values)}"
+            )
+        values.update(overrides)
+    return values
+
+
+class DesignSpace:
+    """The free design parameters of a module for one concept, scaled to the unit box.
+
+    ``u = (p - lower) / (upper - lower)`` per free parameter, so the unit box ``[0, 1]^h`` is
+    the feasible set and L-BFGS-B's and CMA-ES's bound handling act on the same coordinates.
+    Parameters outside the concept's groups are frozen: they keep their nominal values and get
+    ``requires_grad_(False)``.
+
+    Args:
+        module: the system holding :class:`BoundedParameter` s.
+        groups: the free groups, e.g. ``("structural", "control")``; or use :meth:`for_concept`.
+    """
+
+    def __init__(self, module: nn.Module, groups: Iterable[str]) -> None:
+        groups = tuple(groups)
+        for g in groups:
+            if g not in GROUPS:
+                raise ValueError(f"unknown parameter group '{g}'; allowed: {list(GROUPS)}")
+        self.module = module
+        self.groups = groups
+        self.all = design_parameters(module)
+        self.free = {k: p for k, p in self.all.items() if p.group in groups}
+        self.frozen = {k: p for k, p in self.all.items() if p.group not in groups}
+        if not self.free:
+            raise ValueError(
+                f"concept with groups {list(groups)} frees no parameter of "
+                f"{type(module).__name__}; its parameters are "
+                f"{ {k: p.group for k, p in self.all.items()} }"
+            )
+        for p in self.frozen.values():
+            with torch.no_grad():
+                p.value.copy_(p.nominal)
+            p.value.requires_grad_(False)
+        for p in self.free.values():
+            p.value.requires_grad_(True)
+
+    @classmethod
+    def for_concept(cls, module: nn.Module, concept: str) -> DesignSpace:
+        """Design space of a named concept: ``controller``, ``structural`` or ``global``."""
+        if concept not in CONCEPTS:
+            raise ValueError(f"unknown concept '{concept}'; allowed: {list(CONCEPTS)}")
+        return cls(module, CONCEPTS[concept])
+
+    @property
+    def names(self) -> list[str]:
+        return list(self.free)
+
+    @property
+    def dim(self) -> int:
+        return len(self.free)
+
+    def _lu(self) -> tuple[torch.Tensor, torch.Tensor]:
+        lower = torch.stack([p.lower for p in self.free.values()])
+        upper = torch.stack([p.upper for p in self.free.values()])
+        return lower, upper
+
+    def bounds(self) -> list[tuple[float, float]]:
+        """Physical bounds ``[(lower, upper), ...]`` of the free parameters."""
+        return [(p.lower.item(), p.upper.item()) for p in self.free.values()]
+
+    def unit_bounds(self) -> list[tuple[float, float]]:
+        """Bounds in the scaled coordinates: ``[(0, 1)] * dim``."""
+        return [(0.0, 1.0)] * self.dim
+
+    def scale(self) -> np.ndarray:
+        """``upper - lower`` per free parameter: ``dpsi/du = dpsi/dp * scale``."""
+        lower, upper = self._lu()
+        return (upper - lower).detach().cpu().numpy().astype(np.float64)
+
+    def to_unit(self, physical: Mapping[str, float | torch.Tensor]) -> np.ndarray:
+        """Physical values of the free parameters -> scaled float64 vector(s).
+
+        Returns ``(h,)`` for scalar values, ``(B, h)`` for batched ones.
+        """
+        lower, upper = self._lu()
+        cols = [torch.as_tensor(physical[k], dtype=lower.dtype) for k in self.free]
+        p = torch.stack(torch.broadcast_tensors(*cols), dim=-1)
+        return ((p - lower) / (upper - lower)).detach().cpu().numpy().astype(np.float64)
+
+    def start(self) -> np.ndarray:
+        """The nominal design in scaled coordinates."""
+        return self.to_unit({k: p.nominal for k, p in self.free.items()})
+
+    def from_unit(self, u: np.ndarray | torch.Tensor | Sequence[float]) -> dict[str, torch.Tensor]:
+        """Scaled vector(s) ``(h,)`` or ``(B, h)`` -> physical values of the free parameters.
+
+        The values are fresh tensors on the module's device and dtype, each ``()`` or ``(B,)``.
+        Raises:
+            ValueError: if the last dimension is not ``dim``.
+        """
+        lower, upper = self._lu()
+        u = torch.as_tensor(np.asarray(u) if not torch.is_tensor(u) else u)
+        u = u.to(device=lower.device, dtype=lower.dtype)
+        if u.shape[-1:] != (self.dim,):
+            raise ValueError(
+                f"design vector has shape {tuple(u.shape)}; expected (..., {self.dim}) for the "
+                f"free parameters {self.names}"
+            )
+        p = lower + u * (upper - lower)
+        return {k: p[..., i] for i, k in enumerate(self.free)}
+
+    def physical(self, u: np.ndarray | Sequence[float]) -> dict[str, float]:
+        """All design parameters (free and frozen) as plain floats for one scaled vector."""
+        out = {k: p.nominal.item() for k, p in self.all.items()}
+        out.update({k: v.item() for k, v in self.from_unit(np.asarray(u, dtype=float)).items()})
+        return out
+
+    def load(self, u: np.ndarray | Sequence[float]) -> None:
+        """Write one scaled design into the module's ``nn.Parameter`` s."""
+        with torch.no_grad():
+            for k, v in self.from_unit(np.asarray(u, dtype=float)).items():
+                self.free[k].value.copy_(v)
+
+    def __repr__(self) -> str:
+        return f"DesignSpace(groups={list(self.groups)}, free={self.names}, frozen={list(self.frozen)})"

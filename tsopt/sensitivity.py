@@ -1,0 +1,106 @@
+"""Sensitivities d psi / d u of a criterion with respect to the scaled design variables.
+
+``value_and_grad`` with ``method``:
+
+- ``"adjoint"``: continuous adjoint through ``torchdiffeq.odeint_adjoint`` (section 2.4's
+  adjoint variables), on a dense output grid.
+- ``"backprop"``: reverse-mode autograd through the torchdiffeq solver.
+- ``"forward"``: forward sensitivity equations integrated with the state in one batched solve
+  (complex-step tangents, see :mod:`tsopt.simulate`); works with both backends.
+- ``"fd"``: central finite differences in the scaled coordinates, all ``2 h`` perturbed
+  designs in one batched solve (they share step sizes, so the integration noise cancels).
+
+All return gradients with respect to the scaled vector ``u`` of :class:`tsopt.params.DesignSpace`
+(``dpsi/du = dpsi/dp * (upper - lower)``), so every optimizer sees the same numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from tsopt.criteria import AbstractCriterion
+from tsopt.dynamics.base import AbstractSystem
+from tsopt.params import DesignSpace
+from tsopt.simulate import Solver, simulate
+
+METHODS = ("adjoint", "backprop", "forward", "fd")
+
+
+@dataclass
+class Evaluation:
+    """Values (and gradients) of a batch of designs.
+
+    Attributes:
+        psi: ``(B,)`` criterion (NaN where failed).
+        grad: ``(B, h)`` gradient with respect to the scaled design, or ``None``.
+        failed: ``(B,)`` bool. reasons: per design, ``""`` where it succeeded.
+        n_simulations: designs simulated (perturbed copies for ``fd`` included).
+    """
+
+    psi: np.ndarray
+    grad: np.ndarray | None
+    failed: np.ndarray
+    reasons: list[str]
+    n_simulations: int
+
+
+def full_params(space: DesignSpace, u) -> dict[str, torch.Tensor]:
+    """Overrides for every design parameter: free ones from ``u``, frozen ones nominal."""
+    out = {k: p.nominal for k, p in space.frozen.items()}
+    out.update(space.from_unit(u))
+    return out
+
+
+def _as_batch(u) -> np.ndarray:
+    u = np.asarray(u, dtype=np.float64)
+    return u[None] if u.ndim == 1 else u
+
+
+def value_and_grad(
+    system: AbstractSystem,
+    criterion: AbstractCriterion,
+    space: DesignSpace,
+    u,
+    solver: Solver | None = None,
+    method: str = "forward",
+    fd_step: float = 1e-4,
+) -> Evaluation:
+    """psi and d psi / d u for a batch of scaled designs ``u`` ``(B, h)`` (or one ``(h,)``).
+
+    Raises:
+        ValueError: for an unknown method, or backprop/adjoint with the scipy backend.
+    """
+    if method not in METHODS:
+        raise ValueError(f"sensitivity method '{method}' is unknown; allowed: {list(METHODS)}")
+    solver = solver or Solver()
+    U = _as_batch(u)
+    B, h = U.shape
+    scale = space.scale()
+    if method == "forward":
+        tr = simulate(system, criterion, full_params(space, U), solver=solver, sensitivity="forward", wrt=space.names)
+        grad = torch.stack([tr.dpsi[k] for k in space.names], dim=-1).cpu().numpy() * scale
+        return Evaluation(tr.psi.cpu().numpy(), grad, tr.failed.cpu().numpy(), tr.reasons, B)
+    if method == "fd":
+        eye = np.eye(h) * float(fd_step)
+        pert = np.concatenate([U, (U[:, None, :] + eye).reshape(-1, h), (U[:, None, :] - eye).reshape(-1, h)])
+        tr = simulate(system, criterion, full_params(space, pert), solver=solver)
+        psi = tr.psi.cpu().numpy()
+        plus, minus = psi[B : B + B * h].reshape(B, h), psi[B + B * h :].reshape(B, h)
+        grad = (plus - minus) / (2.0 * float(fd_step))
+        failed = tr.failed.cpu().numpy()
+        bad = failed[:B] | ~np.isfinite(grad).all(-1)
+        reasons = [r or ("a finite-difference neighbour failed" if b else "") for r, b in zip(tr.reasons[:B], bad)]
+        return Evaluation(np.where(bad, np.nan, psi[:B]), grad, bad, reasons, len(pert))
+    ut = torch.tensor(U, requires_grad=True)
+    tr = simulate(system, criterion, full_params(space, ut), solver=solver, sensitivity=method)
+    ok = ~tr.failed
+    psi = tr.psi
+    if bool(ok.any()):
+        (g,) = torch.autograd.grad(psi[ok].sum(), ut, allow_unused=True)
+        grad = (g if g is not None else torch.zeros_like(ut)).detach().cpu().numpy()
+    else:
+        grad = np.full((B, h), np.nan)
+    return Evaluation(psi.detach().cpu().numpy(), grad, tr.failed.cpu().numpy(), tr.reasons, B)

@@ -1,0 +1,200 @@
+"""The elastic pendulum benchmark of section 4 (eqs. 32-43, Tables 3-4)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import torch
+
+from tsopt.dynamics.base import AbstractStandardFormSystem, Params, namespace
+from tsopt.dynamics.control import sliding_mode_acceleration
+from tsopt.params import BoundedParameter
+
+ParamLike = float | Mapping[str, float]
+
+#: Table 3: original values and bounds of the design variables.
+TABLE3 = {
+    "c": dict(value=20.0, lower=10.0, upper=40.0),
+    "d": dict(value=1.0, lower=0.1, upper=10.0),
+    "k": dict(value=1.0, lower=-4.0, upper=4.0),
+}
+#: Table 4 of the paper: the reported optima (parenthesised values were frozen).
+TABLE4 = {
+    "controller": {"c": 20.0, "d": 1.0, "k": -0.134},
+    "structural": {"c": 25.08, "d": 0.387, "k": 1.0},
+    "global": {"c": 40.0, "d": 0.135, "k": 4.0},
+}
+
+
+def _param(spec: ParamLike, default: Mapping[str, float], **meta) -> BoundedParameter:
+    if isinstance(spec, Mapping):
+        unknown = set(spec) - {"value", "lower", "upper"}
+        if unknown:
+            raise ValueError(
+                f"design parameter '{meta['name']}': unknown key(s) {sorted(unknown)}; "
+                "allowed: value, lower, upper"
+            )
+        merged = {**default, **spec}
+    else:
+        merged = {**default, "value": float(spec)}
+    return BoundedParameter(merged["value"], merged["lower"], merged["upper"], **meta)
+
+
+def _positive(name: str, value: float) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"pendulum: {name}={value} must be a finite number > 0")
+    return value
+
+
+class ElasticPendulum(AbstractStandardFormSystem):
+    """Elastic pendulum with an actively accelerated suspension, eqs. (33)-(34).
+
+    Coordinates ``y = [theta, r]`` (rad, m), velocities ``z = y'``; the state is
+    ``x = [theta, r, theta', r']``. Design variables: spring stiffness ``c`` (N/m) and damping
+    ``d`` (N s/m), group ``structural``; controller gain ``k`` (m/(s rad^2)), group ``control``.
+
+    Initial conditions (section 4.2): ``theta(0) = theta0``, ``theta'(0) = r'(0) = 0`` and
+    ``r(0) = r_eq - dr`` with the rest length ``l0 = r_eq - m g / c`` (eq. 41) and ``dr`` from
+    the constant initial energy (eq. 42). We read ``W_ini`` as the potential energy (gravity plus
+    spring) of the initial state above that of the equilibrium ``(theta, r) = (0, r_eq)``:
+    with ``V(r, theta) = -m g r cos(theta) + c (r - l0)^2 / 2``,
+    ``W_ini = V(r0, theta0) - V(r_eq, 0)``, which gives the quadratic
+
+        c dr^2 / 2 - m g (1 - cos theta0) dr + m g r_eq (1 - cos theta0) - W_ini = 0.
+
+    Its two roots are the two branches: ``"compressed"`` (``dr > 0``: the mass starts above
+    its equilibrium, the literal sign of eq. 42, the default) and ``"stretched"`` (``dr < 0``).
+    ``dr`` is computed in torch from ``c``, so gradients see how the start moves with the
+    design, and ``W_ini`` holds for every ``c`` (tested).
+
+    Args:
+        m: mass (kg). g: gravitational acceleration (m/s^2).
+        theta0_deg: initial angle (deg). r_eq: equilibrium length (m). W_ini: initial energy (N m).
+        c, d, k: a number (the nominal value, Table 3's bounds) or ``{value, lower, upper}``.
+        r0_branch: ``"compressed"`` or ``"stretched"``, see above.
+        t_end: final time of the criterion (s), eq. (43).
+        r_min: a design whose length falls below this (m) is marked failed (the model's
+            ``1/r`` term is singular at ``r = 0``).
+    """
+
+    state_names = ("theta", "r", "theta_dot", "r_dot")
+    n_coordinates = 2
+    diagonal_mass = True
+    invalid_reason = "pendulum length r collapsed below r_min"
+
+    def __init__(
+        self,
+        m: float = 1.0,
+        g: float = 9.81,
+        theta0_deg: float = 30.0,
+        r_eq: float = 1.5,
+        W_ini: float = 8.0,
+        c: ParamLike = 20.0,
+        d: ParamLike = 1.0,
+        k: ParamLike = 1.0,
+        r0_branch: str = "compressed",
+        t_end: float = 100.0,
+        r_min: float = 0.01,
+    ) -> None:
+        super().__init__()
+        self.m = _positive("m", m)  # kg
+        self.g = _positive("g", g)  # m/s^2
+        self.r_eq = _positive("r_eq", r_eq)  # m
+        self.W_ini = _positive("W_ini", W_ini)  # N m
+        self.t_end = _positive("t_end", t_end)  # s
+        self.r_min = _positive("r_min", r_min)  # m
+        self.theta0 = math.radians(float(theta0_deg))  # rad
+        if r0_branch not in ("compressed", "stretched"):
+            raise ValueError(
+                f"pendulum: r0_branch='{r0_branch}' is unknown; allowed: compressed, stretched"
+            )
+        self.r0_branch = r0_branch
+        gravity_offset = self.m * self.g * self.r_eq * (1.0 - math.cos(self.theta0))
+        if not gravity_offset < self.W_ini:
+            # For W_ini below the potential of the offset angle at r = r_eq the energy
+            # quadratic has no real root for large c: no start with that energy exists.
+            raise ValueError(
+                f"pendulum: W_ini={self.W_ini} N m must exceed m g r_eq (1 - cos theta0) = "
+                f"{gravity_offset:.4g} N m, the energy of the angular offset alone"
+            )
+        self.c = _param(c, TABLE3["c"], unit="N/m", group="structural", name="c")
+        self.d = _param(d, TABLE3["d"], unit="N s/m", group="structural", name="d")
+        self.k = _param(k, TABLE3["k"], unit="m/(s rad^2)", group="control", name="k")
+
+    # -- scenario -------------------------------------------------------------------------
+    def prepare(self, p: Params) -> dict[str, torch.Tensor]:
+        c, d = p["c"], p["d"]
+        return {
+            "c": c, "d": d, "k": p["k"],
+            "l0": self.r_eq - self.m * self.g / c,  # eq. (41)
+            "c_m": c / self.m, "d_m": d / self.m,  # per unit mass, for rhs
+        }
+
+    def delta_r(self, c: torch.Tensor) -> torch.Tensor:
+        """``dr`` of eq. (42) for stiffness ``c`` (N/m); see the class docstring."""
+        a = self.m * self.g * (1.0 - math.cos(self.theta0))
+        disc = a * a - 2.0 * c * (a * self.r_eq - self.W_ini)
+        sign = 1.0 if self.r0_branch == "compressed" else -1.0
+        return (a + sign * torch.sqrt(disc)) / c
+
+    def initial_state(self, p: Params) -> torch.Tensor:
+        c = p["c"]
+        r0 = self.r_eq - self.delta_r(c)  # eq. (42)
+        shape = torch.broadcast_shapes(c.shape, p["d"].shape, p["k"].shape)
+        r0 = r0.expand(shape) if shape else r0.reshape(1)
+        zero = torch.zeros_like(r0)
+        theta0 = zero + self.theta0  # eqs. (36)-(38)
+        return torch.stack([theta0, r0, zero, zero], dim=-1).reshape(-1, 4)
+
+    # -- equations of motion, eq. (33) ----------------------------------------------------
+    def mass_matrix(self, t, y, p):
+        xp = namespace(y)
+        r = y[..., 1]
+        return xp.stack([self.m * r * r, 0.0 * r + self.m], axis=-1)
+
+    def forces(self, t, y, z, p):
+        xp = namespace(y)
+        theta, r = y[..., 0], y[..., 1]
+        theta_dot, r_dot = z[..., 0], z[..., 1]
+        u_dd = sliding_mode_acceleration(p["k"], theta, theta_dot)  # eq. (34)
+        g_eff = self.g - u_dd
+        s, co = xp.sin(theta), xp.cos(theta)
+        mr = self.m * r
+        k = xp.stack([2.0 * mr * r_dot * theta_dot, -mr * theta_dot * theta_dot], axis=-1)
+        q = xp.stack(
+            [-mr * g_eff * s, self.m * g_eff * co - p["c"] * (r - p["l0"]) - p["d"] * r_dot],
+            axis=-1,
+        )
+        return k, q
+
+    def rhs(self, t, x, p):
+        # Eq. (33) solved for the accelerations, the same algebra as the generic standard form
+        # (q - k) / diag(M) (tested to agree), fused: eager torch costs ~3 us per op and this
+        # runs ~10^4 times per simulation, so 21 ops instead of ~45 halve a simulation.
+        xp = namespace(x)
+        theta, r, theta_dot, r_dot = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+        g_eff = self.g + p["k"] * theta * theta_dot  # g - u'', eq. (34)
+        theta_dd = (-2.0 * r_dot * theta_dot - g_eff * xp.sin(theta)) / r
+        r_dd = (
+            theta_dot * theta_dot * r + g_eff * xp.cos(theta)
+            - p["c_m"] * (r - p["l0"]) - p["d_m"] * r_dot
+        )
+        return xp.stack([theta_dot, r_dot, theta_dd, r_dd], axis=-1)
+
+    def valid(self, x, p):
+        return x[..., 1] > self.r_min
+
+    # -- diagnostics ----------------------------------------------------------------------
+    def energy(self, x: torch.Tensor, p: Params) -> torch.Tensor:
+        """Mechanical energy (N m) above the equilibrium ``(0, r_eq)``, ``(B,)`` or ``(T, B)``.
+
+        Conserved when ``d = 0`` and ``k = 0``; equals ``W_ini`` at the initial state.
+        """
+        theta, r, theta_dot, r_dot = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+        c, l0 = p["c"], p["l0"]
+        kinetic = 0.5 * self.m * (r_dot * r_dot + r * r * theta_dot * theta_dot)
+        potential = -self.m * self.g * r * namespace(x).cos(theta) + 0.5 * c * (r - l0) ** 2
+        v_eq = -self.m * self.g * self.r_eq + 0.5 * c * (self.r_eq - l0) ** 2
+        return kinetic + potential - v_eq
