@@ -8,6 +8,7 @@ defaults:
   - optimizer: lbfgsb
   - sensitivity: forward
   - solver: default
+  - tracking: none
   - experiment: null
   - _self_
 

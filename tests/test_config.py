@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_module
 from hydra.errors import ConfigCompositionException, MissingConfigException
-from hydra.utils import instantiate
+from hydra.utils import get_method, instantiate
 
 import tsopt
 from tsopt.config import register_configs
@@ -72,8 +72,13 @@ def test_sensitivity_composes(choice):
 def test_experiment_composes(choice):
     cfg = compose("config", overrides=[f"experiment={choice}"])
     assert cfg.experiment_name == choice
-    for name, node in cfg.benchmark.optimizer_configs.items():
-        assert instantiate(node).name == name
+    assert (cfg.benchmark is None) != (cfg.analysis is None), "an experiment is a benchmark or an analysis"
+    if cfg.benchmark is not None:
+        for name, node in cfg.benchmark.optimizer_configs.items():
+            assert instantiate(node).name == name
+    else:
+        assert callable(get_method(cfg.analysis.fn))
+    assert isinstance(instantiate(cfg.system.model), tsopt.AbstractSystem)
 
 
 def test_benchmark_narrowing_overrides():

@@ -110,6 +110,18 @@ class TightConf:
 
 
 @dataclass
+class NoTrackingConf:
+    _target_: str = "tsopt.tracking.AbstractTracker"
+
+
+@dataclass
+class MLflowConf:
+    _target_: str = "tsopt.tracking.MLflowTracker"
+    uri: Optional[str] = None  # None: sqlite store outputs/mlflow.db below the working directory
+    experiment: str = "tsopt"
+
+
+@dataclass
 class BenchmarkConf:
     name: str = "pendulum_benchmark"
     concepts: list[str] = field(default_factory=lambda: ["controller", "structural", "global"])
@@ -128,6 +140,12 @@ class Config:
     solver: SolverConf = field(default_factory=SolverConf)
     tight: TightConf = field(default_factory=TightConf)
     benchmark: Optional[BenchmarkConf] = None
+    # A simulation study instead of an optimization: {fn: "package.module.function", ...};
+    # run(cfg) calls fn(cfg, output_dir) and returns its record.
+    analysis: Optional[Any] = None
+    tracking: Any = None
+    resume: Any = False  # true: continue the checkpoint in the run dir; a path: continue that run
+    checkpoint_every: int = 10  # CMA-ES generations between checkpoints (L-BFGS-B: every iteration)
     experiment_name: str = "single"
     device: str = "cpu"
     threads: int = 1  # torch threads: the tensors are tiny, more threads only add overhead
@@ -148,3 +166,5 @@ def register_configs() -> None:
     cs.store(group="sensitivity", name="sensitivity_schema", node=SensitivityConf)
     cs.store(group="solver", name="solver_schema", node=SolverConf)
     cs.store(group="benchmark", name="benchmark_schema", node=BenchmarkConf)
+    cs.store(group="tracking", name="none_schema", node=NoTrackingConf)
+    cs.store(group="tracking", name="mlflow_schema", node=MLflowConf)

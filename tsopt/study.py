@@ -5,17 +5,16 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import os
-import tempfile
+import pickle
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
-from hydra.utils import instantiate
-from omegaconf import DictConfig
+from hydra.utils import get_method, instantiate
+from omegaconf import DictConfig, OmegaConf
 
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
@@ -25,17 +24,9 @@ from tsopt.plots import plot_convergence, plot_pendulum, plot_pendulum_designs
 from tsopt.sensitivity import METHODS, full_params
 from tsopt.simulate import Solver, simulate
 from tsopt.systems.pendulum import TABLE4
+from tsopt.tracking import AbstractTracker, HistoryCSV, provenance, write_atomic, write_json
 
 log = logging.getLogger("tsopt")
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file and a rename: never a half-written file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
 
 
 def _output_dir(output_dir) -> Path:
@@ -91,23 +82,79 @@ def _tight_psi(problems: Sequence[DesignProblem], xs: Sequence[np.ndarray], tigh
     return [float(v) for v in tr.psi]
 
 
-def _run_all(cfg, system, criterion, solver, jobs: Sequence[tuple[str, Sequence[str], str, DictConfig]], lockstep: bool):
+def _label(concept: str, optimizer: str) -> str:
+    return f"{concept}/{optimizer}"
+
+
+class _Checkpoint:
+    """``checkpoint.pkl`` of a study: finished results and optimizer states, saved atomically."""
+
+    def __init__(self, path: Path, resume: bool) -> None:
+        self.path = path
+        self.data: dict = {"done": {}, "lbfgs": {}, "cma": None}
+        if resume and path.exists():
+            with open(path, "rb") as fh:
+                self.data = pickle.load(fh)
+            log.info("resuming from %s: finished %s", path, sorted(self.data["done"]))
+        elif resume:
+            log.warning("resume requested but %s does not exist: starting from scratch", path)
+
+    def save(self) -> None:
+        write_atomic(self.path, pickle.dumps(self.data))
+
+
+def _run_all(cfg, system, criterion, solver, jobs, lockstep: bool, callbacks, ckpt: _Checkpoint, tracker):
     """Run (concept, groups, optimizer name, optimizer cfg) jobs; CMA-ES ones in lockstep."""
     results: dict[int, OptimizationResult] = {}
     problems: dict[int, DesignProblem] = {}
     cma_runs = []
+    every = int(cfg.checkpoint_every)
     for i, (concept, groups, opt_name, opt_cfg) in enumerate(jobs):
-        problems[i] = _problem(system, criterion, solver, cfg, concept, groups)
+        problems[i] = pr = _problem(system, criterion, solver, cfg, concept, groups)
         opt = instantiate(opt_cfg)
-        if lockstep and isinstance(opt, CMAES):
-            cma_runs.append((i, opt.begin(problems[i])))
+        name = opt_name or opt.name
+        label = _label(concept, name)
+        if label in ckpt.data["done"]:
+            results[i] = OptimizationResult(**ckpt.data["done"][label])
             continue
-        log.info("== %s optimization with %s", concept, opt_name or type(opt).__name__)
-        results[i] = opt.minimize(problems[i])
+        pr.callbacks = list(callbacks)
+        tracker.start_run(concept, name, pr.space.physical(pr.space.start()))
+        if lockstep and isinstance(opt, CMAES):
+            cma_runs.append((i, label, opt.begin(pr)))
+            continue
+        log.info("== %s optimization with %s", concept, name)
+        if isinstance(opt, CMAES):
+            results[i] = opt.minimize(pr)
+        else:
+            def save(state, label=label):
+                ckpt.data["lbfgs"][label] = state
+                ckpt.save()
+
+            results[i] = opt.minimize(pr, checkpoint=save, resume=ckpt.data["lbfgs"].get(label))
+        results[i].optimizer = name
+        ckpt.data["done"][label] = results[i].to_dict()
+        ckpt.save()
+        tracker.end_run(concept, name, results[i].to_dict())
     if cma_runs:
-        log.info("== CMA-ES for %s in lockstep (one batched solve per generation)", [problems[i].name for i, _ in cma_runs])
-        for (i, _), res in zip(cma_runs, minimize_lockstep([r for _, r in cma_runs])):
+        runs = [r for _, _, r in cma_runs]
+        labels = [label for _, label, _ in cma_runs]
+        saved = ckpt.data.get("cma")
+        resumed = saved is not None and saved["labels"] == labels
+        if resumed:
+            for r, state in zip(runs, saved["states"]):
+                r.load_state_dict(state)
+        log.info("== CMA-ES for %s in lockstep (one batched solve per generation)", labels)
+
+        def save_cma(states):
+            ckpt.data["cma"] = {"labels": labels, "states": states}
+            ckpt.save()
+
+        for (i, label, _), res in zip(cma_runs, minimize_lockstep(runs, save_cma, every, resumed)):
             results[i] = res
+            ckpt.data["done"][label] = res.to_dict()
+            tracker.end_run(res.concept, res.optimizer, res.to_dict())
+        ckpt.data["cma"] = None
+        ckpt.save()
     for i, (_, _, opt_name, _) in enumerate(jobs):
         if opt_name:
             results[i].optimizer = opt_name
@@ -158,14 +205,43 @@ def _figures(out: Path, system, criterion, solver, runs: Sequence[Mapping], n_po
     plot_convergence(runs, out / "convergence.png")
 
 
+def _resume_dir(cfg) -> Path | None:
+    r = cfg.resume
+    if isinstance(r, bool) or r is None or str(r).lower() in ("true", "false"):
+        return None
+    return Path(str(r))
+
+
 def run(cfg: DictConfig, output_dir: str | os.PathLike | None = None) -> dict:
     """Run the study a config describes; write results into ``output_dir`` (Hydra's run dir).
 
+    ``resume=true`` continues the study whose ``checkpoint.pkl`` is in the output directory
+    (e.g. ``hydra.run.dir=<old run>``); ``resume=<dir>`` continues the one in ``<dir>``.
     Returns the ``results.json`` content.
     """
     torch.set_num_threads(int(cfg.threads))
     log.setLevel(logging.INFO if cfg.progress else logging.WARNING)
-    out = _output_dir(output_dir)
+    resume_dir = _resume_dir(cfg)
+    out = _output_dir(resume_dir if resume_dir is not None else output_dir)
+    resume = resume_dir is not None or cfg.resume is True
+    for stale in ("failed.json",):
+        if (out / stale).exists():
+            (out / stale).unlink()
+    write_atomic(out / "config.yaml", OmegaConf.to_yaml(cfg))
+    seeds = {k: v.seed for k, v in (cfg.benchmark.optimizer_configs.items() if cfg.benchmark else
+                                    [("optimizer", cfg.optimizer)] if cfg.optimizer is not None else [])
+             if v is not None and "seed" in v}
+    write_json(out / "provenance.json", provenance(cfg, seeds))
+    try:
+        if cfg.analysis is not None:
+            return get_method(str(cfg.analysis.fn))(cfg, out)
+        return _optimize(cfg, out, resume)
+    except BaseException as err:
+        write_json(out / "failed.json", {"status": "failed", "error": f"{type(err).__name__}: {err}"})
+        raise
+
+
+def _optimize(cfg: DictConfig, out: Path, resume: bool) -> dict:
     system, criterion, solver, tight = build(cfg)
     bench = cfg.benchmark
     if bench is not None:
@@ -185,14 +261,27 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike | None = None) -> dict:
             raise ValueError("no optimizer selected: add optimizer=lbfgsb|slsqp|cmaes")
         jobs = [(cfg.concept.name, list(cfg.concept.groups), None, cfg.optimizer)]
         lockstep = False
-    results, problems = _run_all(cfg, system, criterion, solver, jobs, lockstep)
+    tracker: AbstractTracker = instantiate(cfg.tracking) if cfg.tracking is not None else AbstractTracker()
+    tracker.start_study(str(cfg.experiment_name), OmegaConf.to_container(cfg, resolve=True), out)
+    history = HistoryCSV(out / "history.csv", keep=resume)
+    ckpt = _Checkpoint(out / "checkpoint.pkl", resume)
+    status = "FAILED"
+    try:
+        results, problems = _run_all(cfg, system, criterion, solver, jobs, lockstep,
+                                     [history, tracker.log_iteration], ckpt, tracker)
+        record = _finish(cfg, out, system, criterion, solver, tight, results, problems)
+        status = "FINISHED"
+    finally:
+        tracker.end_study(out, status)
+    return record
 
+
+def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> dict:
     psi_opt = _tight_psi(problems, [np.asarray(r.x) for r in results], tight)
     psi_start = _tight_psi(problems, [p.space.start() for p in problems], tight)
     for r, a, b in zip(results, psi_opt, psi_start):
         r.psi_tight, r.psi_initial_tight = a, b
     runs = [r.to_dict() for r in results]
-
     paper = None
     if cfg.system.name == "pendulum":
         concepts = [c for c in dict.fromkeys(r["concept"] for r in runs) if c in TABLE4]
@@ -202,17 +291,19 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike | None = None) -> dict:
             paper = [{"concept": c, "params": TABLE4[c], "psi": float(v)} for c, v in zip(concepts, tr.psi)]
     record = {
         "experiment": str(cfg.experiment_name),
+        "status": "completed",
         "system": str(cfg.system.name),
         "solver": {"backend": solver.backend, "method": solver.method, "rtol": solver.rtol, "atol": solver.atol},
         "tight_solver": {"rtol": tight.rtol, "atol": tight.atol},
         "sensitivity": str(cfg.sensitivity.method),
+        "n_failed": sum(r["n_failed"] for r in runs),
         "runs": runs,
     }
     if paper is not None:
         record["paper_table4"] = paper
-    write_atomic(out / "results.json", json.dumps(record, indent=2))
-    write_atomic(out / "results.md", _markdown(record["experiment"], runs, paper))
     if cfg.figures:
         _figures(out, system, criterion, solver, runs, int(cfg.plot_points))
+    write_atomic(out / "results.md", _markdown(record["experiment"], runs, paper))
+    write_json(out / "results.json", record)  # last: its presence means the run completed
     log.info("results written to %s", out)
     return record

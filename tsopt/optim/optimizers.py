@@ -56,7 +56,13 @@ class AbstractOptimizer(abc.ABC):
 
 
 class _ScipyGradient(AbstractOptimizer):
-    """Shared driver of the gradient-based scipy methods (exact torch gradients, jac=True)."""
+    """Shared driver of the gradient-based scipy methods (exact torch gradients, jac=True).
+
+    ``checkpoint(state)``, when given, is called after every iteration with a picklable state;
+    ``minimize(..., resume=state)`` restarts from its best iterate with the history and counters
+    kept (scipy's quasi-Newton memory is not restored, so a resumed run is close to, not bit
+    for bit equal to, an uninterrupted one).
+    """
 
     method = ""
 
@@ -65,15 +71,19 @@ class _ScipyGradient(AbstractOptimizer):
         self.maxfun = _positive_int(self.name, "maxfun", maxfun)
         self.ftol, self.gtol = float(ftol), float(gtol)
 
-    def _options(self) -> dict:
-        return {"maxiter": self.maxiter, "ftol": self.ftol}
+    def _options(self, maxiter: int) -> dict:
+        return {"maxiter": maxiter, "ftol": self.ftol}
 
-    def minimize(self, problem, x0=None):
+    def minimize(self, problem, x0=None, checkpoint=None, resume: dict | None = None):
         x0 = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
         problem.reset_counters()
-        t0 = time.perf_counter()
-        state = {"psi0": None, "best": math.inf, "x": x0.copy(), "it": 0}
-        history: list[dict] = []
+        state = {"psi0": None, "best": math.inf, "x": x0.copy(), "it": 0, "elapsed": 0.0, "history": []}
+        if resume is not None:
+            state.update({k: v for k, v in resume.items() if k != "counters"})
+            problem.load_counters(resume["counters"])
+            x0 = np.asarray(state["x"], dtype=float)
+        history: list[dict] = state["history"]
+        t0 = time.perf_counter() - state["elapsed"]
 
         def fun(u):
             if problem.n_gradients >= self.maxfun:
@@ -81,28 +91,40 @@ class _ScipyGradient(AbstractOptimizer):
             psi, g = problem.value_and_grad(u)
             if state["psi0"] is None:
                 state["psi0"] = psi
-                history.append({"iteration": 0, "n_simulations": problem.n_simulations, "psi_best": psi})
+                entry = {"iteration": 0, "n_simulations": problem.n_simulations, "psi_best": psi, "elapsed_s": 0.0}
+                history.append(entry)
+                problem.notify(self.name, entry)
             if psi < state["best"]:
                 state["best"], state["x"] = psi, np.array(u, dtype=float)
             return psi, g
 
         def callback(*args):
             state["it"] += 1
-            history.append({"iteration": state["it"], "n_simulations": problem.n_simulations, "psi_best": state["best"]})
+            state["elapsed"] = time.perf_counter() - t0
+            entry = {"iteration": state["it"], "n_simulations": problem.n_simulations, "psi_best": state["best"],
+                     "elapsed_s": round(state["elapsed"], 3)}
+            history.append(entry)
+            problem.notify(self.name, entry)
             log.info(
                 "[%s %s] iter %3d  sims %4d  best psi %.10g  (%.1f s)", problem.name, self.name,
-                state["it"], problem.n_simulations, state["best"], time.perf_counter() - t0,
+                state["it"], problem.n_simulations, state["best"], state["elapsed"],
             )
+            if checkpoint is not None:
+                checkpoint({**state, "x": state["x"].tolist(), "counters": problem.counters()})
 
+        remaining = self.maxiter - state["it"]
         try:
+            if remaining <= 0:
+                raise _Budget()
             res = minimize(
                 fun, x0, jac=True, method=self.method, bounds=problem.space.unit_bounds(),
-                callback=callback, options=self._options(),
+                callback=callback, options=self._options(remaining),
             )
             stop = str(res.message)
         except _Budget:
-            stop = f"maxfun={self.maxfun} gradient evaluations reached"
-        return self._record(problem, state["x"], state["best"], state["psi0"], t0, stop, history)
+            stop = f"budget reached (maxiter={self.maxiter}, maxfun={self.maxfun})"
+        rec = self._record(problem, state["x"], state["best"], state["psi0"], t0, stop, history)
+        return rec
 
 
 class _Budget(Exception):
@@ -120,8 +142,8 @@ class LBFGSB(_ScipyGradient):
     name = "lbfgsb"
     method = "L-BFGS-B"
 
-    def _options(self):
-        return {"maxiter": self.maxiter, "ftol": self.ftol, "gtol": self.gtol, "maxfun": self.maxfun}
+    def _options(self, maxiter):
+        return {"maxiter": maxiter, "ftol": self.ftol, "gtol": self.gtol, "maxfun": self.maxfun}
 
 
 class SLSQP(_ScipyGradient):
@@ -175,9 +197,10 @@ class CMAESRun:
     def __init__(self, opt: CMAES, problem: DesignProblem, x0=None) -> None:
         self.opt, self.problem = opt, problem
         self.x0 = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
-        h = problem.dim
         opts = {
-            "bounds": [[0.0] * h, [1.0] * h], "seed": opt.seed, "maxiter": opt.maxiter,
+            # maxstd = the box width: pycma 4.6 raises "not yet initialized (dimension needed)"
+            # in 1-D when it clips the std to its default bound-derived maxstd.
+            "bounds": [0.0, 1.0], "maxstd": 1.0, "seed": opt.seed, "maxiter": opt.maxiter,
             "tolfun": opt.tolfun, "tolx": opt.tolx, "verbose": -9, "verb_disp": 0, "verb_log": 0,
         }
         if opt.popsize:
@@ -198,7 +221,10 @@ class CMAESRun:
         if psi[i] < self.best:
             self.best, self.xbest = float(psi[i]), np.array(X[i])
         gen = self.es.countiter
-        self.history.append({"iteration": gen, "n_simulations": self.problem.n_simulations, "psi_best": self.best})
+        entry = {"iteration": gen, "n_simulations": self.problem.n_simulations, "psi_best": self.best,
+                 "elapsed_s": round(time.perf_counter() - self.t0, 3)}
+        self.history.append(entry)
+        self.problem.notify(self.opt.name, entry)
         log.info(
             "[%s cmaes] gen %3d  sims %4d  best psi %.10g  sigma %.2e  (%.1f s)", self.problem.name, gen,
             self.problem.n_simulations, self.best, self.es.sigma, time.perf_counter() - self.t0,
@@ -209,7 +235,21 @@ class CMAESRun:
         self.psi0 = float(psi0)
         if psi0 < self.best:
             self.best = float(psi0)
-        self.history.append({"iteration": 0, "n_simulations": self.problem.n_simulations, "psi_best": self.best})
+        entry = {"iteration": 0, "n_simulations": self.problem.n_simulations, "psi_best": self.best, "elapsed_s": 0.0}
+        self.history.append(entry)
+        self.problem.notify(self.opt.name, entry)
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue this run bit for bit (pycma's state pickles)."""
+        return {"es": self.es, "psi0": self.psi0, "history": list(self.history), "best": self.best,
+                "xbest": self.xbest.tolist(), "counters": self.problem.counters(),
+                "elapsed": time.perf_counter() - self.t0}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.es, self.psi0, self.history = state["es"], state["psi0"], list(state["history"])
+        self.best, self.xbest = state["best"], np.asarray(state["xbest"], dtype=float)
+        self.problem.load_counters(state["counters"])
+        self.t0 = time.perf_counter() - state["elapsed"]
 
     def stop(self) -> dict:
         st = dict(self.es.stop())
@@ -230,21 +270,29 @@ def _shareable(runs: Sequence[CMAESRun]) -> bool:
     return all(r.problem.system is p0.system and r.problem.criterion is p0.criterion and r.problem.solver == p0.solver for r in runs)
 
 
-def minimize_lockstep(runs: Sequence[CMAESRun]) -> list[OptimizationResult]:
+def minimize_lockstep(
+    runs: Sequence[CMAESRun], checkpoint=None, checkpoint_every: int = 10, resumed: bool = False
+) -> list[OptimizationResult]:
     """Advance CMA-ES runs together; each generation of all runs is one batched simulation.
 
     Runs whose problems do not share system, criterion and solver are evaluated per run.
+    ``checkpoint(states)`` is called every ``checkpoint_every`` generations with
+    ``[run.state_dict() for run in runs]`` (a consistent snapshot of all runs); pass
+    ``resumed=True`` after ``load_state_dict`` to continue without re-evaluating the starts.
+    Continuing from a snapshot gives bit for bit the result of an uninterrupted run.
     """
     def evaluate(active, X):
         if _shareable(active):
             return evaluate_many([r.problem for r in active], X)
         return [r.problem.evaluate(x) for r, x in zip(active, X)]
 
-    t0 = time.perf_counter()
-    for r in runs:
-        r.t0 = t0
-    for r, psi0 in zip(runs, evaluate(list(runs), [r.x0[None] for r in runs])):
-        r.start_value(psi0[0])
+    if not resumed:
+        t0 = time.perf_counter()
+        for r in runs:
+            r.t0 = t0
+        for r, psi0 in zip(runs, evaluate(list(runs), [r.x0[None] for r in runs])):
+            r.start_value(psi0[0])
+    generation = 0
     while True:
         active = [r for r in runs if not r.stop()]
         if not active:
@@ -252,6 +300,9 @@ def minimize_lockstep(runs: Sequence[CMAESRun]) -> list[OptimizationResult]:
         X = [r.ask() for r in active]
         for r, x, f in zip(active, X, evaluate(active, X)):
             r.tell(x, f)
+        generation += 1
+        if checkpoint is not None and generation % checkpoint_every == 0:
+            checkpoint([r.state_dict() for r in runs])
     return [r.result() for r in runs]
 
 

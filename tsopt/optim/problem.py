@@ -58,7 +58,21 @@ class DesignProblem:
         self.fd_step = fd_step
         self.failure_penalty = float(failure_penalty)
         self.name = name
+        #: ``fn(concept, optimizer, entry)`` called with every history entry (history.csv, trackers).
+        self.callbacks: list = []
         self.reset_counters()
+
+    def notify(self, optimizer: str, entry: dict) -> None:
+        for cb in self.callbacks:
+            cb(self.name, optimizer, entry)
+
+    def counters(self) -> dict:
+        return {"n_simulations": self.n_simulations, "n_gradients": self.n_gradients, "n_failed": self.n_failed,
+                "failure_reasons": dict(self.failure_reasons)}
+
+    def load_counters(self, c: dict) -> None:
+        self.n_simulations, self.n_gradients, self.n_failed = c["n_simulations"], c["n_gradients"], c["n_failed"]
+        self.failure_reasons = dict(c["failure_reasons"])
 
     def reset_counters(self) -> None:
         self.n_simulations = 0
