@@ -5,6 +5,7 @@ The public API; see the README for a walk-through.
 
 from tsopt.criteria import AbstractCriterion, SquaredStateIntegral, WeightedSum
 from tsopt.dynamics import AbstractStandardFormSystem, AbstractSystem
+from tsopt.gather import gather, write_gathered
 from tsopt.optim import (
     CMAES, LBFGSB, SLSQP, DesignProblem, OptimizationResult, get_optimizer, minimize_lockstep,
 )
@@ -19,5 +20,5 @@ __all__ = [
     "AbstractCriterion", "AbstractStandardFormSystem", "AbstractSystem", "BoundedParameter", "CMAES",
     "CONCEPTS", "DesignProblem", "DesignSpace", "ElasticPendulum", "LBFGSB", "OptimizationResult",
     "SLSQP", "Solver", "SquaredStateIntegral", "Trajectory", "WeightedSum", "get_optimizer",
-    "get_system", "minimize_lockstep", "simulate", "value_and_grad", "__version__",
+    "gather", "get_system", "minimize_lockstep", "simulate", "value_and_grad", "write_gathered", "__version__",
 ]

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import sys
+
 import hydra
 from omegaconf import DictConfig
 
@@ -10,11 +13,28 @@ from tsopt.config import register_configs
 register_configs()
 
 
+def _message(err: BaseException) -> str:
+    # Hydra wraps errors raised while instantiating a config node; the cause names the key.
+    cause = err.__cause__ if err.__cause__ is not None else err
+    text = f"{type(cause).__name__}: {cause}"
+    if cause is not err:
+        first = str(err).splitlines()[0]
+        text = f"{first}\n  {text}"
+    return text
+
+
 @hydra.main(config_path="pkg://tsopt.conf", config_name="config", version_base=None)
 def _main(cfg: DictConfig) -> None:
     from tsopt.study import run
 
-    run(cfg)
+    try:
+        run(cfg)
+    except Exception as err:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        print(f"tsopt: error: {_message(err)}", file=sys.stderr)
+        print("(set HYDRA_FULL_ERROR=1 for the traceback)", file=sys.stderr)
+        sys.exit(1)
 
 
 def main() -> None:

@@ -91,7 +91,7 @@ class _Checkpoint:
 
     def __init__(self, path: Path, resume: bool) -> None:
         self.path = path
-        self.data: dict = {"done": {}, "lbfgs": {}, "cma": None}
+        self.data: dict = {"done": {}, "lbfgs": {}, "cma": {}}
         if resume and path.exists():
             with open(path, "rb") as fh:
                 self.data = pickle.load(fh)
@@ -119,41 +119,41 @@ def _run_all(cfg, system, criterion, solver, jobs, lockstep: bool, callbacks, ck
             continue
         pr.callbacks = list(callbacks)
         tracker.start_run(concept, name, pr.space.physical(pr.space.start()))
-        if lockstep and isinstance(opt, CMAES):
+        if isinstance(opt, CMAES):
             cma_runs.append((i, label, opt.begin(pr)))
             continue
         log.info("== %s optimization with %s", concept, name)
-        if isinstance(opt, CMAES):
-            results[i] = opt.minimize(pr)
-        else:
-            def save(state, label=label):
-                ckpt.data["lbfgs"][label] = state
-                ckpt.save()
 
-            results[i] = opt.minimize(pr, checkpoint=save, resume=ckpt.data["lbfgs"].get(label))
+        def save(state, label=label):
+            ckpt.data["lbfgs"][label] = state
+            ckpt.save()
+
+        results[i] = opt.minimize(pr, checkpoint=save, resume=ckpt.data["lbfgs"].get(label))
         results[i].optimizer = name
         ckpt.data["done"][label] = results[i].to_dict()
         ckpt.save()
         tracker.end_run(concept, name, results[i].to_dict())
-    if cma_runs:
-        runs = [r for _, _, r in cma_runs]
-        labels = [label for _, label, _ in cma_runs]
-        saved = ckpt.data.get("cma")
-        resumed = saved is not None and saved["labels"] == labels
-        if resumed:
-            for r, state in zip(runs, saved["states"]):
+    # CMA-ES runs: all in one lockstep group (one batched solve per generation) or one by one.
+    groups = [cma_runs] if lockstep else [[job] for job in cma_runs]
+    for group in (g for g in groups if g):
+        runs = [r for _, _, r in group]
+        labels = [label for _, label, _ in group]
+        key = "+".join(labels)
+        saved = ckpt.data["cma"].get(key)
+        if saved is not None:
+            for r, state in zip(runs, saved):
                 r.load_state_dict(state)
-        log.info("== CMA-ES for %s in lockstep (one batched solve per generation)", labels)
+        log.info("== CMA-ES for %s%s", labels, " in lockstep (one batched solve per generation)" if len(runs) > 1 else "")
 
-        def save_cma(states):
-            ckpt.data["cma"] = {"labels": labels, "states": states}
+        def save_cma(states, key=key):
+            ckpt.data["cma"][key] = states
             ckpt.save()
 
-        for (i, label, _), res in zip(cma_runs, minimize_lockstep(runs, save_cma, every, resumed)):
+        for (i, label, _), res in zip(group, minimize_lockstep(runs, save_cma, every, saved is not None)):
             results[i] = res
             ckpt.data["done"][label] = res.to_dict()
             tracker.end_run(res.concept, res.optimizer, res.to_dict())
-        ckpt.data["cma"] = None
+        ckpt.data["cma"].pop(key, None)
         ckpt.save()
     for i, (_, _, opt_name, _) in enumerate(jobs):
         if opt_name:

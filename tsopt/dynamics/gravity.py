@@ -48,12 +48,20 @@ def point_potential(X, mu: float = MU_EARTH):
     return -mu / namespace(X).sqrt((X * X).sum(-1))
 
 
+def moments(inertia):
+    """Principal moments as three floats (a sequence) or three arrays (``inertia[..., k]``)."""
+    if isinstance(inertia, (tuple, list)):
+        return float(inertia[0]), float(inertia[1]), float(inertia[2])
+    return inertia[..., 0], inertia[..., 1], inertia[..., 2]
+
+
 def gravity_gradient_body(Xb, inertia, mu: float = MU_EARTH):
     """Second-order gravity of a rigid body, in its principal body frame.
 
     Args:
         Xb: body-frame components of the position of the centre of mass ``(..., 3)`` (m).
-        inertia: principal moments ``(3,)`` (kg m^2), about the body axes.
+        inertia: principal moments ``(3,)`` (kg m^2), about the body axes, or an array
+            ``(..., 3)`` of several bodies that broadcasts against ``Xb``.
         mu: gravitational parameter (m^3/s^2).
 
     Returns:
@@ -62,7 +70,7 @@ def gravity_gradient_body(Xb, inertia, mu: float = MU_EARTH):
         second-order potential energy (J) ``(...)``. The point-mass part is not included.
     """
     xp = namespace(Xb)
-    I1, I2, I3 = float(inertia[0]), float(inertia[1]), float(inertia[2])
+    I1, I2, I3 = moments(inertia)
     x, y, z = Xb[..., 0], Xb[..., 1], Xb[..., 2]
     r2 = x * x + y * y + z * z
     r = xp.sqrt(r2)

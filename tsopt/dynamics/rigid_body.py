@@ -17,11 +17,12 @@ import math
 import numpy as np
 
 from tsopt.dynamics.base import namespace
+from tsopt.dynamics.gravity import moments
 
 
 def cross(a, b):
     """``a x b`` for ``(..., 3)`` arrays (written out: analytic, numpy/torch alike)."""
-    xp = namespace(a) if not isinstance(a, float) else namespace(b)
+    xp = namespace(b) if isinstance(a, np.ndarray) else namespace(a)
     a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2]
     b1, b2, b3 = b[..., 0], b[..., 1], b[..., 2]
     return xp.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], axis=-1)
@@ -44,8 +45,8 @@ def quat_to_matrix(q):
     r20 = s * (q1 * q3 - q0 * q2)
     r12 = s * (q2 * q3 - q0 * q1)
     r21 = s * (q2 * q3 + q0 * q1)
-    rows = [xp.stack([r00, r01, r02], axis=-1), xp.stack([r10, r11, r12], axis=-1), xp.stack([r20, r21, r22], axis=-1)]
-    return xp.stack(rows, axis=-2)
+    R = xp.stack([r00, r01, r02, r10, r11, r12, r20, r21, r22], axis=-1)
+    return R.reshape(tuple(q.shape[:-1]) + (3, 3))
 
 
 def rotate(R, v):
@@ -60,7 +61,7 @@ def rotate_transposed(R, v):
 
 def quat_mul(a, b):
     """Hamilton product ``a (x) b`` of quaternions ``(..., 4)``."""
-    xp = namespace(a) if not isinstance(a, np.ndarray) or isinstance(b, np.ndarray) else np
+    xp = namespace(b) if isinstance(a, np.ndarray) else namespace(a)
     a0, a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     b0, b1, b2, b3 = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     return xp.stack(
@@ -94,7 +95,7 @@ def euler_rate(inertia, w, torque):
     """Euler's equations with the gyroscopic term, ``J w' = tau - w x J w`` (principal axes).
 
     Args:
-        inertia: principal moments ``(3,)`` (kg m^2).
+        inertia: principal moments ``(3,)`` (kg m^2), or ``(..., 3)`` broadcasting against ``w``.
         w: body angular velocity ``(..., 3)`` (rad/s).
         torque: body-frame torque ``(..., 3)`` (N m).
 
@@ -102,7 +103,7 @@ def euler_rate(inertia, w, torque):
         ``w'`` ``(..., 3)`` (rad/s^2).
     """
     xp = namespace(w)
-    I1, I2, I3 = float(inertia[0]), float(inertia[1]), float(inertia[2])
+    I1, I2, I3 = moments(inertia)
     w1, w2, w3 = w[..., 0], w[..., 1], w[..., 2]
     return xp.stack(
         [

@@ -241,15 +241,18 @@ class CMAESRun:
 
     def state_dict(self) -> dict:
         """Everything needed to continue this run bit for bit (pycma's state pickles)."""
+        # pycma samples from numpy's global generator (seeded by the 'seed' option), which
+        # the pickled strategy does not carry: keep its state too.
         return {"es": self.es, "psi0": self.psi0, "history": list(self.history), "best": self.best,
                 "xbest": self.xbest.tolist(), "counters": self.problem.counters(),
-                "elapsed": time.perf_counter() - self.t0}
+                "elapsed": time.perf_counter() - self.t0, "numpy_rng": np.random.get_state()}
 
     def load_state_dict(self, state: dict) -> None:
         self.es, self.psi0, self.history = state["es"], state["psi0"], list(state["history"])
         self.best, self.xbest = state["best"], np.asarray(state["xbest"], dtype=float)
         self.problem.load_counters(state["counters"])
         self.t0 = time.perf_counter() - state["elapsed"]
+        np.random.set_state(state["numpy_rng"])
 
     def stop(self) -> dict:
         st = dict(self.es.stop())

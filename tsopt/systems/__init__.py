@@ -6,8 +6,9 @@ from collections.abc import Callable
 
 from tsopt.dynamics.base import AbstractSystem
 from tsopt.systems.pendulum import ElasticPendulum
+from tsopt.systems.tss import TetheredSatelliteSystem, TSSEnergyCriterion
 
-SYSTEMS: dict[str, Callable[..., AbstractSystem]] = {"pendulum": ElasticPendulum}
+SYSTEMS: dict[str, Callable[..., AbstractSystem]] = {"pendulum": ElasticPendulum, "tss": TetheredSatelliteSystem}
 
 
 def register_system(name: str, factory: Callable[..., AbstractSystem]) -> None:
@@ -22,4 +23,4 @@ def get_system(name: str, **kwargs) -> AbstractSystem:
     return SYSTEMS[name](**kwargs)
 
 
-__all__ = ["ElasticPendulum", "SYSTEMS", "get_system", "register_system"]
+__all__ = ["ElasticPendulum", "TSSEnergyCriterion", "TetheredSatelliteSystem", "SYSTEMS", "get_system", "register_system"]

@@ -122,6 +122,10 @@ class ElasticPendulum(AbstractStandardFormSystem):
         self.c = _param(c, TABLE3["c"], unit="N/m", group="structural", name="c")
         self.d = _param(d, TABLE3["d"], unit="N s/m", group="structural", name="d")
         self.k = _param(k, TABLE3["k"], unit="m/(s rad^2)", group="control", name="k")
+        if not self.c.lower.item() > 0:
+            raise ValueError(f"pendulum: stiffness c must stay > 0 over its bounds; got c.lower={self.c.lower.item()}")
+        if not self.d.lower.item() >= 0:
+            raise ValueError(f"pendulum: damping d must stay >= 0 over its bounds; got d.lower={self.d.lower.item()}")
 
     # -- scenario -------------------------------------------------------------------------
     def prepare(self, p: Params) -> dict[str, torch.Tensor]:
