@@ -7,7 +7,13 @@ from tsopt.criteria import AbstractCriterion, SquaredStateIntegral, WeightedSum
 from tsopt.dynamics import AbstractStandardFormSystem, AbstractSystem
 from tsopt.gather import gather, write_gathered
 from tsopt.optim import (
-    CMAES, LBFGSB, SLSQP, DesignProblem, OptimizationResult, get_optimizer, minimize_lockstep,
+    CMAES,
+    LBFGSB,
+    SLSQP,
+    DesignProblem,
+    OptimizationResult,
+    get_optimizer,
+    minimize_lockstep,
 )
 from tsopt.params import CONCEPTS, BoundedParameter, DesignSpace
 from tsopt.sensitivity import value_and_grad

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from tsopt.dynamics.base import AbstractSystem, Params
+from tsopt.dynamics.base import AbstractSystem, Params, namespace
 
 
 class AbstractCriterion(nn.Module, abc.ABC):
@@ -30,7 +30,7 @@ class AbstractCriterion(nn.Module, abc.ABC):
 
     def integrand(self, t, x: torch.Tensor, xdot: torch.Tensor, p: Params) -> torch.Tensor:
         """``F`` of eq. (6): ``(B, n_integrands)`` from states ``x`` and rates ``xdot`` ``(B, n)``."""
-        return x.new_zeros(x.shape[:-1] + (0,))
+        return namespace(x).zeros(x.shape[:-1] + (0,), dtype=x.dtype)
 
     def terminal(self, t_end: float, x_end: torch.Tensor, p: Params) -> torch.Tensor | float:
         """``G`` of eq. (6): ``(B,)`` from the final state. Default: 0."""
@@ -92,7 +92,7 @@ class WeightedSum(AbstractCriterion):
             c.bind(system)
 
     def integrand(self, t, x, xdot, p):
-        return torch.cat([c.integrand(t, x, xdot, p) for c in self.members], dim=-1)
+        return namespace(x).concatenate([c.integrand(t, x, xdot, p) for c in self.members], axis=-1)
 
     def components(self, t_end, x_end, integrals, p) -> list[torch.Tensor]:
         out, i = [], 0

@@ -1,8 +1,15 @@
 """Design problems and the optimizers that solve them."""
 
 from tsopt.optim.optimizers import (
-    CMAES, LBFGSB, OPTIMIZERS, SLSQP, AbstractOptimizer, CMAESRun, get_optimizer,
-    minimize_lockstep, register_optimizer,
+    CMAES,
+    LBFGSB,
+    OPTIMIZERS,
+    SLSQP,
+    AbstractOptimizer,
+    CMAESRun,
+    get_optimizer,
+    minimize_lockstep,
+    register_optimizer,
 )
 from tsopt.optim.problem import DEFAULT_FAILURE_PENALTY, DesignProblem, evaluate_many
 from tsopt.optim.result import OptimizationResult
