@@ -88,7 +88,7 @@ class CMAESConf:
 @dataclass
 class SensitivityConf:
     method: str = "forward"
-    fd_step: float = 1e-4
+    fd_step: float = 1e-6  # scaled units; batched stencils share steps, so small steps stay accurate
 
 
 @dataclass
@@ -96,8 +96,8 @@ class SolverConf:
     _target_: str = "tsopt.Solver"  # top-level name: tsopt.simulate is also the function
     backend: str = "scipy"
     method: str = "DOP853"
-    rtol: float = 1e-7
-    atol: float = 1e-9
+    rtol: float = 3e-8
+    atol: float = 3e-10
     adjoint_grid: int = 201
 
 
@@ -168,3 +168,55 @@ def register_configs() -> None:
     cs.store(group="benchmark", name="benchmark_schema", node=BenchmarkConf)
     cs.store(group="tracking", name="none_schema", node=NoTrackingConf)
     cs.store(group="tracking", name="mlflow_schema", node=MLflowConf)
+    # tethered satellite system (issue 3); schemas defined below
+    cs.store(group="system", name="tss_schema", node=TSSSystemConf(name="tss", model=TSSConf(), criterion=TSSEnergyConf()))
+
+
+@dataclass
+class TSSConf:
+    """Tethered satellite system, paper section 3 (tsopt.systems.tss.TetheredSatelliteSystem)."""
+
+    _target_: str = "tsopt.systems.tss.TetheredSatelliteSystem"
+    n: int = "${system.n}"  # type: ignore[assignment]  # particles: set by system.n
+    altitude: float = 400.0e3  # m
+    mu: float = 3.986004418e14  # m^3/s^2
+    M_S: float = 415.0e3  # kg
+    I_S: list[float] = field(default_factory=lambda: [1.0e8, 2.0e8, 2.8e8])  # kg m^2, body x (radial), y, z
+    h_S: float = 10.0  # m, attachment below the station's centre of mass
+    M_P: float = 170.0  # kg
+    I_P: list[float] = field(default_factory=lambda: [17.0, 14.0, 14.0])  # kg m^2
+    L_T: float = 20.0e3  # m
+    rho_T: float = 0.3e-3  # kg/m
+    EA: ParamConf = field(default_factory=lambda: ParamConf(31548.6, 1.0e4, 1.0e5))  # N
+    D: ParamConf = field(default_factory=lambda: ParamConf(2500.0, 0.0, 2.0e4))  # N s
+    a_P: ParamConf = field(default_factory=lambda: ParamConf(0.4, 0.05, 1.0))  # m
+    control: str = "none"  # none | longitudinal | lateral | nonlinear | sum
+    k1: ParamConf = field(default_factory=lambda: ParamConf(0.0, -1.0e3, 1.0e4))  # N/m
+    k2: ParamConf = field(default_factory=lambda: ParamConf(0.0, 0.0, 1.0e6))  # N s/m
+    k3: ParamConf = field(default_factory=lambda: ParamConf(0.0, -1.0e3, 1.0e3))  # N/rad
+    k4: ParamConf = field(default_factory=lambda: ParamConf(0.0, -1.0e5, 1.0e5))  # N s/rad
+    k5: ParamConf = field(default_factory=lambda: ParamConf(0.0, -1.0e8, 1.0e8))  # N s^2/rad^2
+    pt1: bool = True
+    omega_E: float = 1.0  # 1/s
+    slack: bool = False
+    in_plane_deg: float = 0.0
+    out_of_plane_deg: float = 0.0
+    longitudinal_m: float = 0.0
+    payload_spin: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # rad/s
+    t_end: float = 800.0  # s
+    reference_offset: bool = True
+    max_strain: float = 2.0
+
+
+@dataclass
+class TSSEnergyConf:
+    _target_: str = "tsopt.systems.tss.TSSEnergyCriterion"
+    weight_kinetic: float = 1.0
+    weight_elastic: float = 1.0
+
+
+@dataclass
+class TSSSystemConf(SystemConf):
+    """The tss system group: ``system.n`` is the particle count (20 optimization, 50 validation)."""
+
+    n: int = 20

@@ -68,8 +68,8 @@ class Solver:
 
     backend: str = "scipy"
     method: str = "DOP853"
-    rtol: float = 1e-7
-    atol: float = 1e-9
+    rtol: float = 3e-8
+    atol: float = 3e-10
     adjoint_grid: int = 201
     options: Mapping = field(default_factory=dict)
 

@@ -10,10 +10,11 @@ states), so both psi errors are printed. Wall-time ratios are measured at the no
 (median of ``--repeats`` interleaved rounds) against scipy DOP853 at rtol 1e-8.
 
 The yardstick is torchdiffeq dopri5 at rtol 1e-8 / atol 1e-10. The script ends with the
-cheapest candidate that is at least as accurate as the yardstick in psi (both solves) and in
-the gradient at every design.
+cheapest candidate (median wall time, values + forward solve, nominal design) that is at least
+as accurate as the yardstick in psi (both solves) and in the gradient (max_i relative and
+inf-norm relative) at every design.
 
-    PYTHONPATH=. python experiments/benchmarks/pendulum_accuracy.py            # ~5 min
+    PYTHONPATH=. python experiments/benchmarks/pendulum_accuracy.py            # ~6-11 min
     PYTHONPATH=. python experiments/benchmarks/pendulum_accuracy.py --quick    # t_end=10 s
 """
 
@@ -48,7 +49,7 @@ DEFAULT = "scipy DOP853 rtol=1e-7"
 
 def candidates() -> dict[str, Solver]:
     c = {}
-    for rtol in (1e-6, 1e-7, 1e-8):
+    for rtol in (1e-6, 1e-7, 3e-8, 1e-8):  # 3e-8: between the current default and 1e-8
         c[f"scipy DOP853 rtol={rtol:.0e}".replace("e-0", "e-")] = Solver("scipy", "DOP853", rtol, rtol / 100)
     c["scipy LSODA rtol=1e-8"] = Solver("scipy", "LSODA", 1e-8, 1e-10)
     c["scipy RK45 rtol=1e-8"] = Solver("scipy", "RK45", 1e-8, 1e-10)
@@ -81,12 +82,21 @@ def rel(a, b) -> float:
 
 
 
-def provenance() -> str:
-    """Load average and hashes of the tsopt sources measured (the tree is not committed)."""
+def provenance(start: dict | None = None) -> tuple[str, dict]:
+    """Load average and hashes of the tsopt sources on disk (the tree is not committed).
+
+    With ``start`` (the hashes printed at the start, i.e. of the sources this run imported),
+    says whether the files changed on disk during the run.
+    """
     root = os.path.dirname(importlib.import_module("tsopt").__file__)
     h = {f: hashlib.sha1(open(os.path.join(root, f), "rb").read()).hexdigest()[:10]
          for f in ("simulate.py", "sensitivity.py", os.path.join("systems", "pendulum.py"))}
-    return f"load average {os.getloadavg()[0]:.2f} (2 cores); tsopt sources sha1 {h}"
+    text = f"load average {os.getloadavg()[0]:.2f} (2 cores); tsopt sources sha1 {h}"
+    if start is not None:
+        changed = [f for f in h if h[f] != start[f]]
+        text += f"; changed on disk during the run (this run used the start versions): {changed}" if changed else "; unchanged"
+    return text, h
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -100,7 +110,8 @@ def main() -> None:
     criterion = SquaredStateIntegral("theta")
     cands = candidates()
     print(f"elastic pendulum, t_end={t_end:g} s, psi = int theta^2 dt; torch threads = {torch.get_num_threads()}")
-    print("start:", provenance())
+    prov_text, prov = provenance()
+    print("start:", prov_text)
 
     # -- warm-up (first calls pay imports/allocations) ------------------------------------
     warm = ElasticPendulum(t_end=1.0)
@@ -136,7 +147,7 @@ def main() -> None:
     nominal = next(iter(DESIGNS))
     results = {name: {} for name in DESIGNS}
     times = {c: {"t_v": [], "t_f": []} for c in cands}
-    for rnd in range(repeats):  # interleaved rounds at the nominal design: timing + accuracy
+    for _ in range(repeats):  # interleaved rounds at the nominal design: timing + accuracy
         for cname, solver in cands.items():
             r = solve(system, criterion, as_params(DESIGNS[nominal]), solver)
             times[cname]["t_v"].append(r["t_v"])
@@ -173,23 +184,29 @@ def main() -> None:
           "grad err (max i) = max_i |g_i - g_ref,i| / |g_ref,i|; (inf-nrm) = max|g - g_ref| / max|g_ref|.")
 
     # -- the choice ---------------------------------------------------------------------------
-    keys = ("psi_v", "psi_f", "grad")
+    keys = ("psi_v", "psi_f", "grad", "grad_n")
     ok = [c for c in cands
           if all(errs[c][d][k] <= errs[YARDSTICK][d][k] for d in DESIGNS for k in keys)]
-    print(f"\nat least as accurate as {YARDSTICK} (psi of both solves and gradient, every design): ")
+    print(f"\nat least as accurate as {YARDSTICK} in all four errors (psi of both solves, gradient max_i and "
+          f"inf-norm) at every design, sorted by wall time (values + fwd, nominal design):")
     for c in sorted(ok, key=lambda c: med[c]["t_f"] + med[c]["t_v"]):
         print(f"  {c:32s} time ratio values {med[c]['t_v'] / med[BASE]['t_v']:.2f}, fwd {med[c]['t_f'] / med[BASE]['t_f']:.2f}; "
               f"nfev at nominal values {results[nominal][c]['nfev_v']}, fwd {results[nominal][c]['nfev_f']}")
     fails = {c: [(d, k) for d in DESIGNS for k in keys if errs[c][d][k] > errs[YARDSTICK][d][k]] for c in cands if c not in ok}
-    print("not as accurate (first failing design/quantity):")
+    short = {d: f"design {i}" for i, d in enumerate(DESIGNS)}
+    print("not as accurate (every failing comparison, candidate > yardstick; design 0 = nominal, 1 = c=40..., 2 = c=10...):")
     for c, f in fails.items():
-        d, k = f[0]
-        print(f"  {c:32s} {k} at '{d}': {errs[c][d][k]:.1e} > {errs[YARDSTICK][d][k]:.1e}  ({len(f)} failing of {len(DESIGNS) * len(keys)})")
+        items = "; ".join(f"{k} {short[d]} {errs[c][d][k]:.1e} > {errs[YARDSTICK][d][k]:.1e}" for d, k in f)
+        print(f"  {c:32s} {len(f):2d} of {len(DESIGNS) * len(keys)}: {items}")
     best = min(ok, key=lambda c: med[c]["t_f"] + med[c]["t_v"]) if ok else None
+    best_nfev = min(ok, key=lambda c: results[nominal][c]["nfev_v"] + results[nominal][c]["nfev_f"]) if ok else None
     print(f"\ncheapest (wall time, values + fwd) at least as accurate as the yardstick: {best}")
+    if best_nfev != best:
+        print(f"  (by nfev, which ignores the per-evaluation cost of each backend: {best_nfev})")
     print(f"tsopt.simulate.Solver() default is {DEFAULT} (atol 1e-9): "
-          + ("CONFIRMED" if best == DEFAULT else ("it qualifies but is not the cheapest" if DEFAULT in ok else "REFUTED: it is less accurate than the yardstick")))
-    print("\nend:", provenance())
+          + ("CONFIRMED" if best == DEFAULT else ("it qualifies but is not the cheapest" if DEFAULT in ok
+             else f"REFUTED: less accurate than the yardstick in {len(fails[DEFAULT])} of {len(DESIGNS) * len(keys)} comparisons")))
+    print("\nend:", provenance(prov)[0])
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ printed beside its denominator measured in the same section of the same run:
 
 and what limits (a): the RHS time per evaluation, measured inside the solves, times nfev.
 
-    PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py           # ~5 min, t_end=100 s
+    PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py           # ~2-3.5 min here, t_end=100 s
     PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py --quick   # t_end=10 s smoke run
 """
 
@@ -165,12 +165,21 @@ def verdict(ratio: float, target: float) -> str:
 
 
 
-def provenance() -> str:
-    """Load average and hashes of the tsopt sources measured (the tree is not committed)."""
+def provenance(start: dict | None = None) -> tuple[str, dict]:
+    """Load average and hashes of the tsopt sources on disk (the tree is not committed).
+
+    With ``start`` (the hashes printed at the start, i.e. of the sources this run imported),
+    says whether the files changed on disk during the run.
+    """
     root = os.path.dirname(importlib.import_module("tsopt").__file__)
     h = {f: hashlib.sha1(open(os.path.join(root, f), "rb").read()).hexdigest()[:10]
          for f in ("simulate.py", "sensitivity.py", os.path.join("systems", "pendulum.py"))}
-    return f"load average {os.getloadavg()[0]:.2f} (2 cores); tsopt sources sha1 {h}"
+    text = f"load average {os.getloadavg()[0]:.2f} (2 cores); tsopt sources sha1 {h}"
+    if start is not None:
+        changed = [f for f in h if h[f] != start[f]]
+        text += f"; changed on disk during the run (this run used the start versions): {changed}" if changed else "; unchanged"
+    return text, h
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -193,7 +202,8 @@ def main() -> None:
     print(f"tsopt default solver: {DEFAULT.backend} {DEFAULT.method} rtol={DEFAULT.rtol:g} atol={DEFAULT.atol:g}; "
           f"torchdiffeq: dopri8 rtol={dopri8.rtol:g} atol={dopri8.atol:g}")
     print("all times: median wall time (time.perf_counter) of interleaved repeats in this run; ratios within a section")
-    print("start:", provenance())
+    prov_text, prov = provenance()
+    print("start:", prov_text)
 
     # warm-up: first calls pay lazy imports and allocations
     warm = ElasticPendulum(t_end=1.0)
@@ -250,6 +260,8 @@ def main() -> None:
     t_integrand = micro(lambda: criterion.integrand(0.0, x1, f1, p_np), n_micro)
     t_valid_where = micro(lambda: np.where(system.valid(x1, p_np)[..., None], out1, 0.0), n_micro)
     t_concat = micro(lambda: np.concatenate([f1, out1[:, 4:]], axis=-1), n_micro)
+    cols = [x1[..., i] for i in range(4)]
+    t_stack = micro(lambda: np.stack(cols, axis=-1), n_micro)  # how ElasticPendulum.rhs assembles its result
     t_ref_rhs = micro(lambda: ref_rhs(0.0, y0), n_micro)
     print(f"\nwhat limits (a): RHS time per evaluation measured inside the solves (median of {R['mid']} instrumented runs)")
     print(f"{'':40s} {'total':>8s} {'in solver':>9s} {'RHS total':>9s} {'nfev':>6s} {'per RHS':>10s} {'rest/nfev':>10s}")
@@ -268,12 +280,17 @@ def main() -> None:
           f"{(ts_tot - ts_solver) / ts_tot:.0%}")
     print(f"predicted ratio from the RHS alone: (ref total + nfev x (tsopt RHS - ref RHS)) / ref total = "
           f"{(ref_tot + ts_calls * per_ts - ref_calls * per_ref) / ref_tot:.2f}  (measured, instrumented: {ts_tot / ref_tot:.2f})")
+    print(f"=> the forward ratio is limited by the RHS: with the reference's per-evaluation RHS cost the tsopt "
+          f"default would be {(ts_tot - ts_calls * per_ts + ts_calls * per_ref) / ref_tot:.2f}x the reference "
+          f"(same DOP853 stepping code, nfev {int(ts_calls)} vs {int(ref_calls)})")
     print(f"isolated numpy pieces per call (shape (1, 4)): ElasticPendulum.rhs {us(t_sys_rhs).strip()}, "
           f"criterion.integrand {us(t_integrand).strip()}, valid + where {us(t_valid_where).strip()}, "
-          f"concatenate {us(t_concat).strip()}; reference rhs {us(t_ref_rhs).strip()}")
+          f"concatenate {us(t_concat).strip()}; of ElasticPendulum.rhs: its final np.stack of 4 (1,) arrays "
+          f"{us(t_stack).strip()}; reference rhs {us(t_ref_rhs).strip()}")
     d8_tot, _, d8_rhs_s, d8_calls = md["d8"]
     print(f"torchdiffeq dopri8: torch RHS {us(d8_rhs_s / d8_calls).strip()} per evaluation x {int(d8_calls)} = "
-          f"{d8_rhs_s:.3f}s of {d8_tot:.3f}s ({d8_rhs_s / d8_tot:.0%}); rest is torchdiffeq's per-step torch ops")
+          f"{d8_rhs_s:.3f}s of {d8_tot:.3f}s ({d8_rhs_s / d8_tot:.0%}); the rest is torchdiffeq's step logic "
+          "(eager torch ops on tiny tensors) and module-call overhead")
 
     # -- (b) value and gradient ------------------------------------------------------------------
     def vg(method, solver=None):
@@ -319,6 +336,7 @@ def main() -> None:
         f"tsopt {N_DESIGNS} designs, one batched solve, values": (lambda: simulate(system, criterion, params), R["mid"]),
         f"tsopt {N_DESIGNS} designs, one forward-sensitivity solve": (
             lambda: simulate(system, criterion, params, sensitivity="forward", wrt=space.names), R["mid"]),
+        "one tsopt default forward, nominal design (for the last line)": (lambda: simulate(system, criterion), R["mid"]),
     }
     med, reps, last = bench(rows)
     names = list(rows)
@@ -336,14 +354,16 @@ def main() -> None:
         tgt = TARGETS["batch"] if tr is tr_b else float("nan")
         print(f"{name:58s} {reps[name]:4d} {med[name]:7.3f}s {per:9.4f}s {tr.nfev:6d} {ratio:12.2f} "
               + (f"{'<=' + format(tgt, 'g'):>7s}  {verdict(ratio, tgt)}" if tr is tr_b else f"{'':>7s}  (values + gradient)"))
-    print(f"(reference nfev: mean over the {n_loop} looped designs; tsopt nfev: one batched evaluation counts once)")
+    print(f"(reference nfev: mean over the {n_loop} looped designs, max {max(nf for _, nf in loop_res)}; tsopt nfev: one "
+          "batched evaluation counts once; the whole batch shares one step-size sequence)")
     print(f"failed designs in the batch: {int(tr_b.failed.sum())}; forward-sensitivity batch per design vs one tsopt "
-          f"default forward (a): {med[names[2]] / N_DESIGNS / t_fwd:.2f}")
+          f"default forward of the nominal design ({med[names[3]]:.3f}s, {reps[names[3]]} reps, this section): "
+          f"{med[names[2]] / N_DESIGNS / med[names[3]]:.2f}")
     diffs = [abs(float(tr_b.psi[i]) - psi) / psi for i, (psi, _) in enumerate(loop_res)]
     print(f"accuracy of the batch: max rel. diff. of psi to the per-design reference over the {n_loop} looped designs "
           f"{max(diffs):.1e} (values), "
           f"{max(abs(float(tr_bf.psi[i]) - psi) / psi for i, (psi, _) in enumerate(loop_res)):.1e} (forward solve)")
-    print("\nend:", provenance())
+    print("\nend:", provenance(prov)[0])
 
 
 if __name__ == "__main__":

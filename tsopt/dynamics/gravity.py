@@ -55,7 +55,7 @@ def moments(inertia):
     return inertia[..., 0], inertia[..., 1], inertia[..., 2]
 
 
-def gravity_gradient_body(Xb, inertia, mu: float = MU_EARTH):
+def gravity_gradient_body(Xb, inertia, mu: float = MU_EARTH, potential: bool = True):
     """Second-order gravity of a rigid body, in its principal body frame.
 
     Args:
@@ -63,9 +63,11 @@ def gravity_gradient_body(Xb, inertia, mu: float = MU_EARTH):
         inertia: principal moments ``(3,)`` (kg m^2), about the body axes, or an array
             ``(..., 3)`` of several bodies that broadcasts against ``Xb``.
         mu: gravitational parameter (m^3/s^2).
+        potential: also return the potential (off in right-hand sides: fewer operations).
 
     Returns:
-        ``(torque, force2, potential2)``: the gravity-gradient torque ``3 mu / r^5 Xb x J Xb``
+        ``(torque, force2, potential2)`` (``(torque, force2)`` with ``potential=False``): the
+        gravity-gradient torque ``3 mu / r^5 Xb x J Xb``
         (N m) and the second-order force (N), both in body components ``(..., 3)``, and the
         second-order potential energy (J) ``(...)``. The point-mass part is not included.
     """
@@ -83,5 +85,7 @@ def gravity_gradient_body(Xb, inertia, mu: float = MU_EARTH):
     s = trace - 5.0 * xjx / r2
     h = -1.5 * mu * inv_r5
     force = xp.stack([h * (s + 2.0 * I1) * x, h * (s + 2.0 * I2) * y, h * (s + 2.0 * I3) * z], axis=-1)
-    potential = -0.5 * mu * (trace - 3.0 * xjx / r2) / (r2 * r)
-    return torque, force, potential
+    if not potential:
+        return torque, force
+    V2 = -0.5 * mu * (trace - 3.0 * xjx / r2) / (r2 * r)
+    return torque, force, V2

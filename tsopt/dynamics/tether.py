@@ -63,8 +63,8 @@ def link_tension(L, Ldot, c, d, l0: float, slack: bool = False):
         l0: rest length (m).
         slack: links carry no compression.
     """
-    if c.ndim == 1:
-        c, d = c[:, None], d[:, None]
+    c = c[:, None] if c.ndim == 1 else c  # a batch of designs, (B,) -> (B, 1)
+    d = d[:, None] if d.ndim == 1 else d
     stretch = L - l0
     T = c * stretch + d * Ldot
     if slack:

@@ -197,8 +197,13 @@ class CMAESRun:
     def __init__(self, opt: CMAES, problem: DesignProblem, x0=None) -> None:
         self.opt, self.problem = opt, problem
         self.x0 = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
+        # pycma draws from opts["randn"]; by default numpy's global generator, which a pickled
+        # strategy copies (a bound method pickles its RandomState by value) and which runs in
+        # lockstep would share. Each run owns a RandomState instead: runs advanced together draw
+        # what they would draw alone, and a checkpoint carries the generator inside the strategy.
+        self.random = np.random.RandomState(opt.seed)
         opts = {
-            "bounds": [0.0, 1.0], "seed": opt.seed, "maxiter": opt.maxiter,
+            "bounds": [0.0, 1.0], "randn": self.random.randn, "maxiter": opt.maxiter,
             "tolfun": opt.tolfun, "tolx": opt.tolx, "verbose": -9, "verb_disp": 0, "verb_log": 0,
         }
         if opt.popsize:
@@ -208,32 +213,17 @@ class CMAESRun:
             # clips the std to maxstd; an infinite maxstd switches that clipping off.
             opts["maxstd"] = math.inf
         problem.reset_counters()
-        # pycma samples from numpy's global generator, seeded in its constructor: each run
-        # keeps its own generator state and swaps it in around ask/tell, so runs advanced in
-        # lockstep draw exactly what they would draw alone (and checkpoints carry it).
-        outer = np.random.get_state()
         self.es = cma.CMAEvolutionStrategy(self.x0.tolist(), opt.sigma0, opts)
-        self.rng = np.random.get_state()
-        np.random.set_state(outer)
         self.t0 = time.perf_counter()
         self.psi0: float | None = None
         self.history: list[dict] = []
         self.best, self.xbest = math.inf, self.x0.copy()
 
-    def _own_rng(self, fn, *args):
-        outer = np.random.get_state()
-        np.random.set_state(self.rng)
-        try:
-            return fn(*args)
-        finally:
-            self.rng = np.random.get_state()
-            np.random.set_state(outer)
-
     def ask(self) -> np.ndarray:
-        return np.array(self._own_rng(self.es.ask))
+        return np.array(self.es.ask())
 
     def tell(self, X: np.ndarray, psi: np.ndarray) -> None:
-        self._own_rng(self.es.tell, list(X), [float(v) for v in psi])
+        self.es.tell(list(X), [float(v) for v in psi])
         i = int(np.argmin(psi))
         if psi[i] < self.best:
             self.best, self.xbest = float(psi[i]), np.array(X[i])
@@ -258,17 +248,15 @@ class CMAESRun:
 
     def state_dict(self) -> dict:
         """Everything needed to continue this run bit for bit (pycma's state pickles)."""
-        # the run's numpy generator state (pycma samples from it) is not inside the pickled es
         return {"es": self.es, "psi0": self.psi0, "history": list(self.history), "best": self.best,
                 "xbest": self.xbest.tolist(), "counters": self.problem.counters(),
-                "elapsed": time.perf_counter() - self.t0, "numpy_rng": self.rng}
+                "elapsed": time.perf_counter() - self.t0}
 
     def load_state_dict(self, state: dict) -> None:
         self.es, self.psi0, self.history = state["es"], state["psi0"], list(state["history"])
         self.best, self.xbest = state["best"], np.asarray(state["xbest"], dtype=float)
         self.problem.load_counters(state["counters"])
         self.t0 = time.perf_counter() - state["elapsed"]
-        self.rng = state["numpy_rng"]
 
     def stop(self) -> dict:
         st = dict(self.es.stop())

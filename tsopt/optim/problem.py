@@ -46,7 +46,7 @@ class DesignProblem:
         space: DesignSpace,
         solver: Solver | None = None,
         sensitivity: str = "forward",
-        fd_step: float = 1e-4,
+        fd_step: float = 1e-6,
         failure_penalty: float = DEFAULT_FAILURE_PENALTY,
         name: str = "",
     ) -> None:

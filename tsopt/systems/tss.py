@@ -26,7 +26,8 @@ State layout (per design), ``N = n + 2`` nodes in the order S, particles 1..n, P
 
 ``xi`` are centre-of-mass offsets (m), ``q`` quaternions body -> inertial (scalar first), ``w``
 body angular velocities (rad/s), and the filter states are the PT1-filtered first-link stretch
-(m), its rate (m/s), the in-plane tether angle at the station (rad) and its rate (rad/s).
+(m), its rate (m/s), the in-plane tether angle at the station (rad) and its rate (rad/s);
+with ``control="none"`` nothing reads them and they are not integrated (they keep their start).
 
 Body frames: x along the tether attachment axis (at equilibrium the local vertical, pointing
 away from the Earth), y along-track, z orbit normal; the orbit lies in the inertial x-y plane.
@@ -53,9 +54,17 @@ from tsopt.dynamics.base import AbstractSystem, Params, namespace
 from tsopt.dynamics.control import pt1_rate, winch_force
 from tsopt.dynamics.gravity import MU_EARTH, R_EARTH, gravity_gradient_body, point_gravity, point_potential
 from tsopt.dynamics.rigid_body import (
-    cardan_xyz, cross, euler_rate, quat_from_axis_angle, quat_mul, quat_rate, quat_to_matrix, rotate, rotate_transposed,
+    cardan_xyz,
+    cross,
+    euler_rate,
+    quat_from_axis_angle,
+    quat_mul,
+    quat_rate,
+    quat_to_matrix,
+    rotate,
+    rotate_transposed,
 )
-from tsopt.dynamics.tether import chain_forces, element_parameters, elastic_energy, link_geometry, link_tension
+from tsopt.dynamics.tether import chain_forces, elastic_energy, element_parameters, link_geometry, link_tension
 from tsopt.params import BoundedParameter
 
 ParamLike = float | Mapping[str, float]
@@ -221,7 +230,7 @@ class TetheredSatelliteSystem(AbstractSystem):
         self._np = {"inv_m": inv_m, "I": I2, "inv_M": inv_M}
         self._torch = {k: torch.tensor(v, dtype=torch.float64) for k, v in self._np.items()}
         names = []
-        for blk, comps in (("", ("x", "y", "z")), ("v", ("vx", "vy", "vz"))):
+        for comps in (("x", "y", "z"), ("vx", "vy", "vz")):
             for i in range(N):
                 node = "S" if i == 0 else ("P" if i == N - 1 else f"p{i}")
                 names += [f"{node}_{c}" for c in comps]
@@ -250,9 +259,9 @@ class TetheredSatelliteSystem(AbstractSystem):
         wt = self.W * t
         return xp.cos(wt), xp.sin(wt)
 
-    def _ref_vectors(self, t, xp):
+    def _ref_vectors(self, t, xp, cs=None):
         """Position (m) and velocity (m/s) of the reference orbit at ``t``, each ``(3,)``."""
-        co, si = self._reference(t, xp)
+        co, si = self._reference(t, xp) if cs is None else cs
         zero = 0.0 * co
         Xref = xp.stack([self.R0 * co, self.R0 * si, zero], axis=-1)
         Vref = xp.stack([-self.R0 * self.W * si, self.R0 * self.W * co, zero], axis=-1)
@@ -298,13 +307,14 @@ class TetheredSatelliteSystem(AbstractSystem):
         nodes_vel = xp.concatenate([att_vel[:, :1], v[:, 1:-1], att_vel[:, 1:]], axis=1)
         return nodes, nodes_vel
 
-    def _signals(self, t, d0, dv0, L0, Ldot0, xp):
+    def _signals(self, cs, d0, dv0, L0, Ldot0, xp):
         """Sensor signals: first-link stretch and rate, in-plane tether angle and rate (eq. 24).
 
         ``theta = atan(a / b)``: ``a`` the along-track and ``b`` the downward component of the
-        first link in the reference orbital frame ``(e_r, e_t)`` that rotates at ``W``.
+        first link in the reference orbital frame ``(e_r, e_t)`` that rotates at ``W``;
+        ``cs = (cos W t, sin W t)``.
         """
-        co, si = self._reference(t, xp)
+        co, si = cs
         a = -d0[:, 0] * si + d0[:, 1] * co
         b = -(d0[:, 0] * co + d0[:, 1] * si)
         adot = -dv0[:, 0] * si + dv0[:, 1] * co + self.W * b
@@ -335,23 +345,28 @@ class TetheredSatelliteSystem(AbstractSystem):
         nodes, nodes_vel = self._nodes(r, v, R, w, off)
         d, L, Ldot = link_geometry(nodes, nodes_vel)
         T = link_tension(L, Ldot, p["c"], p["d"], self.l0, self.slack)  # eqs. (20)-(21)
-        signals = self._signals(t, d[:, 0], nodes_vel[:, 1] - nodes_vel[:, 0], L[:, 0], Ldot[:, 0], xp)
+        cs = self._reference(t, xp)
         filt = x[:, self.i_f : self.i_f + 4]
-        s = filt if self.pt1 else signals
-        F_act = winch_force(p["k1"], p["k2"], p["k3"], p["k4"], p["k5"], s[:, 0], s[:, 1], s[:, 2], s[:, 3])
-        # The winch pulls particle 1 towards the station with F_act (x_S - x_1) / l_S, eq. (23)ff,
-        # and the station towards particle 1: the same as adding F_act to the first link's tension.
-        T = xp.concatenate([T[:, :1] + F_act[:, None], T[:, 1:]], axis=1)
+        if self.control == "none":  # nothing reads the sensors: the filter states stay constant
+            dfilt = 0.0 * filt
+        else:
+            signals = self._signals(cs, d[:, 0], nodes_vel[:, 1] - nodes_vel[:, 0], L[:, 0], Ldot[:, 0], xp)
+            dfilt = pt1_rate(filt, signals, self.omega_E)
+            s = filt if self.pt1 else signals
+            F_act = winch_force(p["k1"], p["k2"], p["k3"], p["k4"], p["k5"], s[:, 0], s[:, 1], s[:, 2], s[:, 3])
+            # The winch pulls particle 1 towards the station with F_act (x_S - x_1) / l_S (eq. 23ff)
+            # and the station towards particle 1: the same as adding F_act to the first link's tension.
+            T = xp.concatenate([T[:, :1] + F_act[:, None], T[:, 1:]], axis=1)
         F = chain_forces(d, L, T)  # eq. (18) without gravity
         if self.reference_offset:
-            Xref, _ = self._ref_vectors(t, xp)
+            Xref, _ = self._ref_vectors(t, xp, cs)
             R_abs = r + Xref
         else:
             R_abs = r
         g = point_gravity(R_abs, self.mu)  # eq. (19)
         ends = slice(None, None, N - 1)
         Fatt = F[:, ends]  # (B, 2, 3) attachment forces on S and P
-        tau, F2, _ = gravity_gradient_body(rotate_transposed(R, R_abs[:, ends]), k["I"], self.mu)
+        tau, F2 = gravity_gradient_body(rotate_transposed(R, R_abs[:, ends]), k["I"], self.mu, potential=False)
         acc = g + F * k["inv_m"]
         F2w = rotate(R, F2) * k["inv_M"]
         acc = xp.concatenate([acc[:, :1] + F2w[:, :1], acc[:, 1:-1], acc[:, -1:] + F2w[:, 1:]], axis=1)
@@ -363,7 +378,7 @@ class TetheredSatelliteSystem(AbstractSystem):
         tau = tau + xp.stack([0.0 * Fb[..., 0], -off * Fb[..., 2], off * Fb[..., 1]], axis=-1)
         parts = [
             v.reshape(B, 3 * N), acc.reshape(B, 3 * N), quat_rate(q, w).reshape(B, 8),
-            euler_rate(k["I"], w, tau).reshape(B, 6), pt1_rate(filt, signals, self.omega_E),
+            euler_rate(k["I"], w, tau).reshape(B, 6), dfilt,
         ]
         return xp.concatenate(parts, axis=-1)
 
@@ -436,7 +451,7 @@ class TetheredSatelliteSystem(AbstractSystem):
     def initial_state(self, p: Params) -> torch.Tensor:
         eq = self.equilibrium(p)
         rho, w = eq["rho"], eq["w"]
-        B, N, n = rho.shape[0], self.N, self.n
+        B, N = rho.shape[0], self.N
         dt = rho.dtype
         dev = rho.device
         q_off = self._offset_rotation()
@@ -476,8 +491,8 @@ class TetheredSatelliteSystem(AbstractSystem):
         B = x0.shape[0]
         aP = _expand(p["a_P"], B).to(x0.dtype)
         d, L, Ldot, nodes_vel = self._links(x0, aP)
-        t0 = torch.tensor(0.0, dtype=torch.float64)
-        sig = self._signals(t0, d[:, 0], nodes_vel[:, 1] - nodes_vel[:, 0], L[:, 0], Ldot[:, 0], torch)
+        cs = self._reference(torch.tensor(0.0, dtype=torch.float64), torch)
+        sig = self._signals(cs, d[:, 0], nodes_vel[:, 1] - nodes_vel[:, 0], L[:, 0], Ldot[:, 0], torch)
         return torch.cat([x0[:, : self.i_f], sig.to(x0.dtype)], dim=-1)
 
     # -- diagnostics ----------------------------------------------------------------------

@@ -1,0 +1,15 @@
+# @package _global_
+# Tethered satellite system: deorbit (issue 3). tsopt experiment=tss_deorbit [system.n=50]
+defaults:
+  - override /system: tss_deorbit
+
+experiment_name: tss_deorbit
+solver:
+  backend: scipy
+  method: DOP853
+  rtol: 1.0e-8                 # offsets from the reference orbit are <= 1e5 m: ~1 mm resolution
+  atol: 1.0e-6                 # m and m/s
+analysis:
+  fn: tsopt.tss_study.deorbit
+  dt: 1.0
+  convergence_horizon: 200.0   # s, rerun with halved tolerances over this window

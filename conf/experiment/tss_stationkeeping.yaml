@@ -1,0 +1,16 @@
+# @package _global_
+# Tethered satellite system: stationkeeping (issue 3). tsopt experiment=tss_stationkeeping [system.n=50]
+defaults:
+  - override /system: tss_stationkeeping
+
+experiment_name: tss_stationkeeping
+solver:
+  backend: scipy
+  method: DOP853
+  rtol: 1.0e-8                 # offsets from the reference orbit are <= 1e5 m: ~1 mm resolution
+  atol: 1.0e-6                 # m and m/s
+analysis:
+  fn: tsopt.tss_study.stationkeeping
+  dt: 2.0                      # s, output step (Nyquist ~ 800 W, far above the modes of Table 1)
+  convergence_horizon: 600.0   # s, rerun with halved tolerances over this window
+  save_every: 5                # trajectory.npz every 10 s

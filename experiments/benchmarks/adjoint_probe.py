@@ -1,0 +1,57 @@
+"""Diagnostic (not a benchmark): accuracy of the adjoint gradient vs ``Solver.adjoint_grid``.
+
+pendulum_speed.py measures the adjoint gradient ~800x less accurate than backprop through the
+same dopri8 solve (5.2e-5 vs 6.7e-8 at t_end=100 s). This probe, at t_end=10 s (where backward re-integration over the whole
+horizon is still stable, so ``adjoint_grid=2`` can be compared), prints the gradient error of
+``value_and_grad(method="adjoint")`` for a few output grids, with the forward pass forced onto
+the grid points (torchdiffeq ``step_t``) to rule out the 4th-order dense-output interpolation,
+and backprop at the same tolerance. Public API only.
+
+    PYTHONPATH=. python experiments/benchmarks/adjoint_probe.py     # ~1-2 min (no timings)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from tsopt.criteria import SquaredStateIntegral
+from tsopt.params import DesignSpace
+from tsopt.sensitivity import value_and_grad
+from tsopt.simulate import Solver, simulate
+from tsopt.systems.pendulum import ElasticPendulum
+
+
+def main() -> None:
+    torch.set_num_threads(1)
+    t_end = 10.0
+    system = ElasticPendulum(t_end=t_end)
+    criterion = SquaredStateIntegral("theta")
+    space = DesignSpace.for_concept(system, "global")
+    u = space.start()
+    g_ref = value_and_grad(system, criterion, space, u, solver=Solver("scipy", "DOP853", 1e-12, 1e-14)).grad[0]
+    grid = torch.linspace(0.0, t_end, 201, dtype=torch.float64)
+    ref = simulate(system, criterion, t_eval=grid, solver=Solver("scipy", "DOP853", 1e-12, 1e-14))
+    tol = dict(rtol=1e-8, atol=1e-10)
+    interp = simulate(system, criterion, t_eval=grid, solver=Solver("torchdiffeq", "dopri8", **tol))
+    stepped = simulate(system, criterion, t_eval=grid, solver=Solver("torchdiffeq", "dopri8", **tol, options={"step_t": grid}))
+    print(f"t_end={t_end:g} s, nominal design, dopri8 rtol 1e-8 atol 1e-10; gradient error = max_i relative "
+          "vs scipy DOP853 rtol 1e-12 forward sensitivities")
+    print(f"max state error on the 201-point grid: interpolated {float((interp.x - ref.x).abs().max()):.1e}, "
+          f"with step_t {float((stepped.x - ref.x).abs().max()):.1e}")
+    rows = [
+        ("backprop", "backprop", Solver("torchdiffeq", "dopri8", **tol)),
+        ("adjoint, adjoint_grid=201 (tsopt default)", "adjoint", Solver("torchdiffeq", "dopri8", **tol)),
+        ("adjoint, adjoint_grid=201, step_t on the grid", "adjoint",
+         Solver("torchdiffeq", "dopri8", **tol, options={"step_t": grid})),
+        ("adjoint, adjoint_grid=21", "adjoint", Solver("torchdiffeq", "dopri8", **tol, adjoint_grid=21)),
+        ("adjoint, adjoint_grid=2", "adjoint", Solver("torchdiffeq", "dopri8", **tol, adjoint_grid=2)),
+    ]
+    print(f"{'':48s} {'grad err':>9s}")
+    for name, method, solver in rows:
+        ev = value_and_grad(system, criterion, space, u, solver=solver, method=method)
+        print(f"{name:48s} {float(np.max(np.abs(ev.grad[0] - g_ref) / np.abs(g_ref))):9.1e}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,2 @@
+- experiment=tss_deorbit
+- system.model.slack=true

@@ -1,0 +1,2 @@
+- experiment=tss_stationkeeping
+- system.model.n=10

@@ -1,0 +1,3 @@
+- experiment=tss_stationkeeping
+- system.model.n=50
+- analysis.convergence_horizon=0

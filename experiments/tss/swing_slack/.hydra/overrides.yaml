@@ -1,0 +1,3 @@
+- experiment=tss_swing
+- system.model.slack=true
+- analysis.convergence_horizon=0

@@ -1,0 +1,316 @@
+"""Simulation studies of the tethered satellite system (paper section 3.3, Table 1, Figures 3-4).
+
+Each function is an ``analysis.fn`` of :func:`tsopt.study.run`: ``fn(cfg, output_dir)`` builds
+the system from ``cfg.system.model``, simulates with ``cfg.solver``, writes figures, the
+trajectory data (``trajectory.npz``) and ``results.json`` into ``output_dir`` and returns the
+record. ``cfg.analysis`` holds the study's own settings (output step, convergence check, ...).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+from hydra.utils import instantiate
+
+from tsopt.plots import plt
+from tsopt.simulate import Solver, simulate
+from tsopt.systems.tss import TetheredSatelliteSystem
+from tsopt.tss_linear import MODE_KEYS, analytic_longitudinal, analytic_transversal, modes
+
+log = logging.getLogger("tsopt")
+
+#: Table 1 of the paper (normalized eigenfrequencies, eq. 27).
+TABLE1_PAPER = {"libration_in_plane": 1.758, "longitudinal_1": 55.7, "transversal_in_plane_1": 57.7}
+TABLE1_MODI = {"libration_in_plane": 1.732, "longitudinal_1": 54.3, "transversal_in_plane_1": 59.6}
+
+
+def _write_json(path: Path, record: dict) -> None:
+    from tsopt.study import write_atomic
+
+    write_atomic(path, json.dumps(record, indent=2, default=float))
+
+
+def _get(cfg, key, default):
+    a = cfg.analysis
+    return a[key] if a is not None and key in a and a[key] is not None else default
+
+
+def _simulate(system: TetheredSatelliteSystem, solver: Solver, dt: float, t_end: float | None = None):
+    t_end = float(system.t_end if t_end is None else t_end)
+    saved = system.t_end
+    system.t_end = t_end
+    try:
+        t_eval = np.arange(0.0, t_end + 0.5 * dt, dt)
+        t_eval[-1] = min(t_eval[-1], t_end)
+        t0 = time.perf_counter()
+        tr = simulate(system, None, t_eval=t_eval, solver=solver)
+        wall = time.perf_counter() - t0
+    finally:
+        system.t_end = saved
+    return tr, wall
+
+
+def relative_motion(system: TetheredSatelliteSystem, t: np.ndarray, x: np.ndarray) -> dict[str, np.ndarray]:
+    """Motion relative to the station in the reference orbital frame, for one design.
+
+    Args:
+        t: ``(T,)`` s. x: ``(T, n_state)``.
+
+    Returns:
+        ``r`` ``(T, n+1)`` depth below the station (m, radially towards the Earth) of the
+        particles 1..n and the payload, ``u`` ``(T, n+1)`` in-plane transversal (along-track) and
+        ``w`` ``(T, n+1)`` out-of-plane transversal displacements (m).
+    """
+    N = system.N
+    r = x[:, : 3 * N].reshape(len(t), N, 3)
+    rel = system.orbital_frame(t, r[:, 1:] - r[:, :1])
+    return {"r": -rel[..., 0], "u": rel[..., 1], "w": rel[..., 2]}
+
+
+def spectral_peak(t: np.ndarray, y: np.ndarray, w_orbit: float, guess: float, window: float = 0.25) -> float | None:
+    """Normalized frequency (eq. 27) of the spectral peak of ``y(t)`` near ``guess`` (normalized).
+
+    Hann window, 16x zero padding, parabolic interpolation of the log-magnitude. ``None`` when the
+    record holds fewer than 3 periods of ``guess`` (the Hann main lobe would be wider than the
+    search window), the maximum sits on the window's edge, or the peak is not clearly above the
+    spectrum around it (10x the median in ``[guess / 4, 4 guess]``): the spectrum does not show
+    the mode. The search window ``guess (1 +- window)`` comes from the linearization.
+    """
+    T = t[-1] - t[0]
+    if guess is None or guess * w_orbit * T / (2 * math.pi) < 3.0:
+        return None
+    y = y - np.polyval(np.polyfit(t, y, 1), t)
+    dt = t[1] - t[0]
+    nfft = 16 * len(y)
+    spec = np.abs(np.fft.rfft(y * np.hanning(len(y)), nfft))
+    om = 2 * math.pi * np.fft.rfftfreq(nfft, dt) / w_orbit
+    sel = np.nonzero((om > guess * (1 - window)) & (om < guess * (1 + window)))[0]
+    if len(sel) < 3:
+        return None
+    k = sel[np.argmax(spec[sel])]
+    ctx = spec[(om > guess / 4) & (om < 4 * guess)]
+    if k in (sel[0], sel[-1]) or spec[k] < 10 * np.median(ctx):
+        return None
+    a, b, c = np.log(spec[k - 1 : k + 2] + 1e-300)
+    shift = 0.5 * (a - c) / (a - 2 * b + c)
+    return float(om[k] + shift * (om[1] - om[0]))
+
+
+def _convergence(system, solver: Solver, dt: float, horizon: float, observable) -> dict:
+    """Max change of an observable when both tolerances are halved (a convergence check)."""
+    half = Solver(solver.backend, solver.method, solver.rtol / 2, solver.atol / 2)
+    a, _ = _simulate(system, solver, dt, horizon)
+    b, _ = _simulate(system, half, dt, horizon)
+    ya = observable(a.t.numpy(), a.x[:, 0].numpy())
+    yb = observable(b.t.numpy(), b.x[:, 0].numpy())
+    return {"horizon_s": horizon, "rtol": solver.rtol, "atol": solver.atol, "max_change_m": float(np.abs(ya - yb).max()),
+            "observable_range_m": float(ya.max() - ya.min())}
+
+
+def _record_base(cfg, system, solver, tr, wall) -> dict:
+    return {
+        "experiment": str(cfg.experiment_name),
+        "n": system.n,
+        "omega_orbit": None,
+        "solver": {"backend": solver.backend, "method": solver.method, "rtol": solver.rtol, "atol": solver.atol},
+        "t_end": float(tr.t[-1]),
+        "wall_s": wall,
+        "nfev": tr.nfev,
+        "failed": bool(tr.failed.any()),
+        "reasons": [r for r in tr.reasons if r],
+        "params": {k: float(v.detach().reshape(-1)[0]) for k, v in system.values().items()},
+    }
+
+
+def _save_trajectory(out: Path, system, tr, extra: dict, every: int = 1) -> None:
+    """``trajectory.npz``: times, full states and the derived signals, every ``every``-th output."""
+    k = slice(None, None, max(int(every), 1))
+    np.savez_compressed(out / "trajectory.npz", t=tr.t.numpy()[k], x=tr.x[k, 0].numpy(),
+                        state_names=np.array(system.state_names), **{key: v[k] for key, v in extra.items()})
+
+
+def stationkeeping(cfg, output_dir) -> dict:
+    """Figure 3 and Table 1: stationkeeping, eq. (26), from the solved equilibrium."""
+    out = Path(output_dir)
+    system: TetheredSatelliteSystem = instantiate(cfg.system.model)
+    solver: Solver = instantiate(cfg.solver)
+    dt = float(_get(cfg, "dt", 2.0))
+    lin = modes(system)
+    w = lin["omega_orbit"]
+    tr, wall = _simulate(system, solver, dt)
+    t, x = tr.t.numpy(), tr.x[:, 0].numpy()
+    rel = relative_motion(system, t, x)
+    r_P, u, wz = rel["r"][:, -1], rel["u"], rel["w"]
+    # transversal string motion: lateral displacement minus the straight line through the
+    # payload (which carries the libration)
+    s_frac = rel["r"] / rel["r"][:, -1:]
+    mid = system.n // 2 - 1
+    u_str = u[:, mid] - s_frac[:, mid] * u[:, -1]
+    w_str = wz[:, mid] - s_frac[:, mid] * wz[:, -1]
+    f = lin["frequencies"]
+    fft = {
+        "libration_in_plane": spectral_peak(t, u[:, -1], w, f["libration_in_plane"]),
+        "libration_out_of_plane": spectral_peak(t, wz[:, -1], w, f["libration_out_of_plane"]) if np.abs(wz).max() > 1e-6 else None,
+        "longitudinal_1": spectral_peak(t, r_P, w, f["longitudinal_1"]),
+        "transversal_in_plane_1": spectral_peak(t, u_str, w, f["transversal_in_plane_1"]),
+        "transversal_out_of_plane_1": spectral_peak(t, w_str, w, f["transversal_out_of_plane_1"]) if np.abs(wz).max() > 1e-6 else None,
+    }
+    # the strongest in-plane string response (the paper's "1st transversal" 57.7 sits there)
+    u_fft = spectral_peak(t, u_str, w, f["longitudinal_1"], window=0.3)
+    record = _record_base(cfg, system, solver, tr, wall)
+    record.update({
+        "omega_orbit": w,
+        "omega_kepler_R0": system.W,
+        "frequencies": {k: f[k] for k in MODE_KEYS},
+        "frequencies_fft": fft,
+        "transversal_response_near_longitudinal_fft": u_fft,
+        "analytic": {
+            "libration_in_plane": math.sqrt(3.0), "libration_out_of_plane": 2.0,
+            "longitudinal_1": analytic_longitudinal(float(system.EA.value.detach()), system.rho_T, system.L_T, system.M_P, w),
+            "transversal_in_plane_1_wkb": analytic_transversal(system.rho_T, system.L_T, system.M_P, w),
+        },
+        "paper_table1": TABLE1_PAPER,
+        "modi_table1": TABLE1_MODI,
+        "equilibrium_residual_max": lin["residual_max"],
+        "modes_low": [e for e in lin["all"] if e["normalized"] < 80],
+        "payload_depth_m": {"min": float(r_P.min()), "max": float(r_P.max())},
+    })
+    conv_h = float(_get(cfg, "convergence_horizon", 0.0))
+    if conv_h > 0:
+        record["convergence"] = _convergence(system, solver, dt, conv_h, lambda tt, xx: relative_motion(system, tt, xx)["r"][:, -1])
+    _save_trajectory(out, system, tr, {"r": rel["r"], "u": u, "w": wz}, int(_get(cfg, "save_every", 1)))
+    if cfg.figures:
+        fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        ax[0].plot(t, r_P / 1e3, color="black", lw=0.8)
+        ax[0].set_ylabel(r"$r_P$ (km)")
+        for i in sorted({system.n // 4, system.n // 2, 3 * system.n // 4}):
+            ax[1].plot(t, u[:, i - 1], lw=0.7, label=f"particle {i}")
+        ax[1].plot(t, u[:, -1], lw=0.9, color="black", label="payload P")
+        ax[1].set_ylabel(r"$u_i$ (m)")
+        ax[1].set_xlabel("t (s)")
+        ax[1].legend(fontsize=8)
+        ax[0].set_title(f"Stationkeeping, L_T = {system.L_T / 1e3:g} km, n = {system.n} (cf. paper Figure 3)")
+        for a in ax:
+            a.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / "fig3_stationkeeping.png", dpi=120)
+        plt.close(fig)
+    _write_json(out / "results.json", record)
+    log.info("stationkeeping: results written to %s", out)
+    return record
+
+
+def _swing_figure(out: Path, system, t, rel, att, title: str, name: str) -> None:
+    picks = [i for i in (7, 14) if i <= system.n]
+    fig, ax = plt.subplots(5, 1, figsize=(8, 11), sharex=True)
+    ax[0].plot(t, rel["r"][:, -1] / 1e3, color="black", lw=0.8)
+    ax[0].set_ylabel("r (km)")
+    for i in picks:
+        ax[1].plot(t, rel["u"][:, i - 1] / 1e3, lw=0.8, label=f"u_{i}")
+        ax[2].plot(t, rel["w"][:, i - 1] / 1e3, lw=0.8, label=f"w_{i}")
+    ax[1].plot(t, rel["u"][:, -1] / 1e3, lw=0.8, color="black", label="u_P")
+    ax[2].plot(t, rel["w"][:, -1] / 1e3, lw=0.8, color="black", label="w_P")
+    ax[1].set_ylabel("u (km)")
+    ax[2].set_ylabel("w (km)")
+    ax[3].plot(t, np.degrees(att["beta"]), lw=0.8, label=r"$\beta_P$")
+    ax[3].plot(t, np.degrees(att["gamma"]), lw=0.8, label=r"$\gamma_P$")
+    ax[3].set_ylabel("angle (deg)")
+    ax[4].plot(t, np.degrees(att["tilt"]), lw=0.8, color="black")
+    ax[4].axhline(90, color="0.6", lw=0.6, ls="--")
+    ax[4].set_ylabel("tilt of P (deg)")
+    ax[4].set_xlabel("t (s)")
+    for a in ax[1:4]:
+        a.legend(fontsize=8, loc="upper right")
+    for a in ax:
+        a.grid(alpha=0.3)
+    ax[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=120)
+    plt.close(fig)
+
+
+def swing(cfg, output_dir) -> dict:
+    """Figure 4: three-dimensional swing, eq. (28); r, u, w of particles 7, 14 and P, beta_P, gamma_P."""
+    out = Path(output_dir)
+    system: TetheredSatelliteSystem = instantiate(cfg.system.model)
+    solver: Solver = instantiate(cfg.solver)
+    dt = float(_get(cfg, "dt", 1.0))
+    tr, wall = _simulate(system, solver, dt)
+    t, x = tr.t.numpy(), tr.x[:, 0].numpy()
+    rel = relative_motion(system, t, x)
+    att = {k: v[:, 0] for k, v in system.payload_attitude(t, tr.x.numpy()).items()}
+    gamma_turns = float((np.unwrap(att["gamma"]) - att["gamma"][0]).__abs__().max() / (2 * math.pi))
+    record = _record_base(cfg, system, solver, tr, wall)
+    record.update({
+        "omega_orbit": system.W,
+        "payload_tilt_max_deg": float(np.degrees(att["tilt"].max())),
+        "payload_overturned": bool(att["tilt"].max() > math.pi / 2),
+        "first_overturn_s": float(t[np.argmax(att["tilt"] > math.pi / 2)]) if att["tilt"].max() > math.pi / 2 else None,
+        "payload_gamma_turns_max": gamma_turns,
+        "u_P_range_m": [float(rel["u"][:, -1].min()), float(rel["u"][:, -1].max())],
+        "w_P_range_m": [float(rel["w"][:, -1].min()), float(rel["w"][:, -1].max())],
+        "r_P_range_m": [float(rel["r"][:, -1].min()), float(rel["r"][:, -1].max())],
+    })
+    conv_h = float(_get(cfg, "convergence_horizon", 0.0))
+    if conv_h > 0:
+        record["convergence"] = _convergence(system, solver, dt, conv_h, lambda tt, xx: relative_motion(system, tt, xx)["u"][:, -1])
+    _save_trajectory(out, system, tr, {"r": rel["r"], "u": rel["u"], "w": rel["w"], **{f"att_{k}": v for k, v in att.items()}},
+                     int(_get(cfg, "save_every", 1)))
+    if cfg.figures:
+        _swing_figure(out, system, t, rel, att, f"Three-dimensional swing, L_T = {system.L_T / 1e3:g} km, n = {system.n} "
+                      "(cf. paper Figure 4)", "fig4_swing.png")
+    _write_json(out / "results.json", record)
+    log.info("swing: results written to %s", out)
+    return record
+
+
+def deorbit(cfg, output_dir) -> dict:
+    """Deorbit back-swing (sections 3.1, 3.4) until the cut-off, with the energy criterion (30)."""
+    out = Path(output_dir)
+    system: TetheredSatelliteSystem = instantiate(cfg.system.model)
+    criterion = instantiate(cfg.system.criterion)
+    solver: Solver = instantiate(cfg.solver)
+    dt = float(_get(cfg, "dt", 1.0))
+    t_eval = np.arange(0.0, system.t_end + 0.5 * dt, dt)
+    t_eval[-1] = min(t_eval[-1], system.t_end)
+    t0 = time.perf_counter()
+    tr = simulate(system, criterion, t_eval=t_eval, solver=solver)
+    wall = time.perf_counter() - t0
+    t, x = tr.t.numpy(), tr.x[:, 0].numpy()
+    rel = relative_motion(system, t, x)
+    att = {k: v[:, 0] for k, v in system.payload_attitude(t, tr.x.numpy()).items()}
+    record = _record_base(cfg, system, solver, tr, wall)
+    record.update({
+        "omega_orbit": system.W,
+        "psi": float(tr.psi[0]),
+        "psi_integrand_final": float(tr.integrals[-1, 0, 0]),
+        "u_P_range_m": [float(rel["u"][:, -1].min()), float(rel["u"][:, -1].max())],
+        "r_P_range_m": [float(rel["r"][:, -1].min()), float(rel["r"][:, -1].max())],
+        "payload_tilt_max_deg": float(np.degrees(att["tilt"].max())),
+    })
+    conv_h = float(_get(cfg, "convergence_horizon", 0.0))
+    if conv_h > 0:
+        record["convergence"] = _convergence(system, solver, dt, conv_h, lambda tt, xx: relative_motion(system, tt, xx)["u"][:, -1])
+    _save_trajectory(out, system, tr, {"r": rel["r"], "u": rel["u"], "w": rel["w"], "psi_integral": tr.integrals[:, 0, 0].numpy()})
+    if cfg.figures:
+        _swing_figure(out, system, t, rel, att, f"Deorbit back-swing until cut-off, n = {system.n}", "fig_deorbit.png")
+    _write_json(out / "results.json", record)
+    log.info("deorbit: results written to %s", out)
+    return record
+
+
+def table1(ns=(10, 20, 50), **model) -> list[dict]:
+    """Table 1 by linearization for several particle counts (stationkeeping parameters)."""
+    rows = []
+    for n in ns:
+        m = modes(TetheredSatelliteSystem(n=n, **model))
+        rows.append({"n": n, "omega_orbit": m["omega_orbit"], **m["frequencies"]})
+    return rows
+
+
+__all__ = ["deorbit", "relative_motion", "spectral_peak", "stationkeeping", "swing", "table1"]
