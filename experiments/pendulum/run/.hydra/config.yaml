@@ -39,13 +39,13 @@ optimizer:
   gtol: 1.0e-06
 sensitivity:
   method: forward
-  fd_step: 0.0001
+  fd_step: 1.0e-06
 solver:
   _target_: tsopt.Solver
   backend: scipy
   method: DOP853
-  rtol: 1.0e-07
-  atol: 1.0e-09
+  rtol: 3.0e-08
+  atol: 3.0e-10
   adjoint_grid: 201
 tight:
   rtol: 1.0e-11
