@@ -149,7 +149,7 @@ class _Extended(nn.Module):
         f = self.system.rhs(t, x, self.p)
         out = xp.concatenate([f, self.criterion.integrand(t, x, f, self.p)], axis=-1)
         alive = self.system.valid(x, self.p)
-        return out if alive is None else xp.where(alive[..., None], out, 0.0)
+        return out if alive is None or bool(alive.all()) else xp.where(alive[..., None], out, 0.0)
 
 
 class _ExtendedForward(nn.Module):
@@ -178,7 +178,7 @@ class _ExtendedForward(nn.Module):
             axis=-1,
         )
         alive = self.system.valid(x, self.p_real)
-        return out if alive is None else xp.where(alive[..., None], out, 0.0)
+        return out if alive is None or bool(alive.all()) else xp.where(alive[..., None], out, 0.0)
 
 
 def _to_numpy(p: Mapping[str, torch.Tensor]) -> dict[str, np.ndarray]:

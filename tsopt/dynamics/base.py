@@ -36,6 +36,18 @@ def namespace(x) -> ModuleType:
     return np if isinstance(x, np.ndarray) else torch
 
 
+def stack_last(xp: ModuleType, arrays):
+    """``xp.stack(arrays, axis=-1)``; for numpy built as ``np.array(arrays)`` and a transpose.
+
+    ``np.stack`` spends ~5 us in Python-level checks on the tiny arrays of the hot loop, four
+    times what the copy costs; right-hand sides call this once per evaluation.
+    """
+    if xp is np:
+        out = np.array(arrays)
+        return out.T if out.ndim == 2 else np.moveaxis(out, 0, -1)
+    return torch.stack(arrays, dim=-1)
+
+
 class AbstractSystem(nn.Module, abc.ABC):
     """A dynamical system with its scenario, as a first-order ODE ``x' = f(t, x, p)``.
 

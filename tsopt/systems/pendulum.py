@@ -7,7 +7,7 @@ from collections.abc import Mapping
 
 import torch
 
-from tsopt.dynamics.base import AbstractStandardFormSystem, Params, namespace
+from tsopt.dynamics.base import AbstractStandardFormSystem, Params, namespace, stack_last
 from tsopt.dynamics.control import sliding_mode_acceleration
 from tsopt.params import BoundedParameter
 
@@ -185,7 +185,7 @@ class ElasticPendulum(AbstractStandardFormSystem):
             theta_dot * theta_dot * r + g_eff * xp.cos(theta)
             - p["c_m"] * (r - p["l0"]) - p["d_m"] * r_dot
         )
-        return xp.stack([theta_dot, r_dot, theta_dd, r_dd], axis=-1)
+        return stack_last(xp, [theta_dot, r_dot, theta_dd, r_dd])
 
     def valid(self, x, p):
         return x[..., 1] > self.r_min
