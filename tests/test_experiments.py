@@ -186,6 +186,7 @@ ERROR_CASES = [
     (["solver.method=RK99"], "solver.method='RK99'"),
     (["optimizer=cmaes", "optimizer.sigma0=3"], "cmaes.sigma0=3.0 must be in (0, 1]"),
     (["experiment=pendulum_benchmark", "benchmark.concepts=[foo]"], "benchmark.concepts: 'foo' is unknown"),
+    (["experiment=tss_stationkeeping", "system.n=0"], "tss: n=0 particles; need n >= 1"),
 ]
 
 
