@@ -10,7 +10,13 @@ import pytest
 
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.optim import (
-    CMAES, DEFAULT_FAILURE_PENALTY, LBFGSB, SLSQP, DesignProblem, evaluate_many, get_optimizer,
+    CMAES,
+    DEFAULT_FAILURE_PENALTY,
+    LBFGSB,
+    SLSQP,
+    DesignProblem,
+    evaluate_many,
+    get_optimizer,
     minimize_lockstep,
 )
 from tsopt.params import DesignSpace

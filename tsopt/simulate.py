@@ -132,6 +132,11 @@ def _batch_size(p: Mapping[str, torch.Tensor]) -> int:
     return shape[0] if shape else 1
 
 
+def _freeze(xp, out, alive):
+    """Zero the derivative of batch members outside the model's domain (``alive`` False)."""
+    return out if alive is None or bool(alive.all()) else xp.where(alive[..., None], out, 0.0)
+
+
 class _Extended(nn.Module):
     """``[x, q]' = [f, F]`` with frozen invalid members (an ``nn.Module`` for odeint_adjoint).
 
@@ -148,8 +153,7 @@ class _Extended(nn.Module):
         x = s[..., : self.n]
         f = self.system.rhs(t, x, self.p)
         out = xp.concatenate([f, self.criterion.integrand(t, x, f, self.p)], axis=-1)
-        alive = self.system.valid(x, self.p)
-        return out if alive is None or bool(alive.all()) else xp.where(alive[..., None], out, 0.0)
+        return _freeze(xp, out, self.system.valid(x, self.p))
 
 
 class _ExtendedForward(nn.Module):
@@ -177,8 +181,7 @@ class _ExtendedForward(nn.Module):
             [g[:, 0].real, tangent[..., :n].reshape(B, h * n), tangent[..., n:].reshape(B, h * nf)],
             axis=-1,
         )
-        alive = self.system.valid(x, self.p_real)
-        return out if alive is None or bool(alive.all()) else xp.where(alive[..., None], out, 0.0)
+        return _freeze(xp, out, self.system.valid(x, self.p_real))
 
 
 def _to_numpy(p: Mapping[str, torch.Tensor]) -> dict[str, np.ndarray]:
@@ -215,6 +218,20 @@ def _solve_torchdiffeq(func, s0, t, solver: Solver, adjoint: bool, adjoint_param
     except AssertionError as err:  # torchdiffeq signals step-size underflow this way
         return None, f"torchdiffeq {solver.method} failed: {err}"
     return out, ""
+
+
+def _integrate(func, s0, t, solver: Solver, mode: str | None, leaves=()):
+    """Solve with the solver's backend; a failed solve is a NaN trajectory plus its reason."""
+    if solver.backend == "scipy":
+        sol, reason = _solve_scipy(func, s0.detach(), t, solver)
+    elif mode in ("backprop", "adjoint"):
+        sol, reason = _solve_torchdiffeq(func, s0, t, solver, adjoint=mode == "adjoint", adjoint_params=leaves)
+    else:
+        with torch.no_grad():
+            sol, reason = _solve_torchdiffeq(func, s0, t, solver, adjoint=False)
+    if sol is None:
+        sol = torch.full((len(t),) + tuple(s0.shape), float("nan"), dtype=s0.dtype, device=s0.device)
+    return sol, reason
 
 
 def simulate(
@@ -255,7 +272,6 @@ def simulate(
     criterion.bind(system)
     values = system.values(params)
     B = _batch_size(values)
-    p = system.prepare(values)
     n, nf = system.n_state, criterion.n_integrands
     t_end = float(system.t_end)
     ref = next(iter(values.values())) if values else torch.zeros((), dtype=torch.float64)
@@ -293,15 +309,9 @@ def simulate(
         S0 = (x0c.imag / COMPLEX_STEP).reshape(B, h * n)
         s0 = torch.cat([x0, x0.new_zeros(B, nf), S0, x0.new_zeros(B, h * nf)], dim=-1)
         p_real = {k: (v.real if v.is_complex() else v) for k, v in pc.items()}
-        if solver.backend == "scipy":
-            func = _ExtendedForward(system, criterion, _to_numpy(pc), _to_numpy(p_real), n, nf, h, counter)
-            sol, reason = _solve_scipy(func, s0, t, solver)
-        else:
-            func = _ExtendedForward(system, criterion, pc, p_real, n, nf, h, counter)
-            with torch.no_grad():
-                sol, reason = _solve_torchdiffeq(func, s0, t, solver, adjoint=False)
-        if sol is None:
-            sol = torch.full((len(t),) + tuple(s0.shape), float("nan"), dtype=s0.dtype, device=s0.device)
+        conv = _to_numpy if solver.backend == "scipy" else dict  # the scipy hot loop runs in numpy
+        func = _ExtendedForward(system, criterion, conv(pc), conv(p_real), n, nf, h, counter)
+        sol, reason = _integrate(func, s0, t, solver, None)
         x = sol[..., :n]
         q = sol[..., n : n + nf]
         S = sol[..., n + nf : n + nf + h * n].reshape(len(t), B, h, n)
@@ -314,24 +324,14 @@ def simulate(
         dx = {name: S[:, :, j] for j, name in enumerate(wrt)}
         p_out = p_real
     else:
+        p = system.prepare(values)
         x0 = system.initial_state(p).expand(B, n)
         s0 = torch.cat([x0, x0.new_zeros(B, nf)], dim=-1)
-        func = _Extended(system, criterion, p, n, counter)
-        if solver.backend == "scipy":
-            func = _Extended(system, criterion, _to_numpy(p), n, counter)
-            sol, reason = _solve_scipy(func, s0.detach(), t, solver)
-        elif sensitivity == "adjoint":
-            if t_eval is None:
-                t = torch.linspace(0.0, t_end, int(solver.adjoint_grid), dtype=torch.float64, device=ref.device)
-            leaves = [v for v in values.values() if v.requires_grad]
-            sol, reason = _solve_torchdiffeq(func, s0, t, solver, adjoint=True, adjoint_params=leaves)
-        elif sensitivity == "backprop":
-            sol, reason = _solve_torchdiffeq(func, s0, t, solver, adjoint=False)
-        else:
-            with torch.no_grad():
-                sol, reason = _solve_torchdiffeq(func, s0, t, solver, adjoint=False)
-        if sol is None:
-            sol = torch.full((len(t),) + tuple(s0.shape), float("nan"), dtype=s0.dtype, device=s0.device)
+        func = _Extended(system, criterion, _to_numpy(p) if solver.backend == "scipy" else p, n, counter)
+        if sensitivity == "adjoint" and t_eval is None:
+            t = torch.linspace(0.0, t_end, int(solver.adjoint_grid), dtype=torch.float64, device=ref.device)
+        leaves = [v for v in values.values() if v.requires_grad]
+        sol, reason = _integrate(func, s0, t, solver, sensitivity, leaves)
         x, q = sol[..., :n], sol[..., n:]
         psi = torch.as_tensor(criterion(t_end, x[-1], q[-1], p)).expand(B)
         p_out = p

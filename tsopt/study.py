@@ -19,9 +19,10 @@ from omegaconf import DictConfig, OmegaConf
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
 from tsopt.optim import CMAES, DesignProblem, OptimizationResult, minimize_lockstep
+from tsopt.optim.problem import merge_params
 from tsopt.params import GROUPS, DesignSpace, design_parameters
 from tsopt.plots import plot_convergence, plot_pendulum, plot_pendulum_designs
-from tsopt.sensitivity import METHODS, full_params
+from tsopt.sensitivity import METHODS
 from tsopt.simulate import Solver, simulate
 from tsopt.systems.pendulum import TABLE4
 from tsopt.tracking import AbstractTracker, HistoryCSV, provenance, write_atomic, write_json
@@ -74,11 +75,9 @@ def _problem(system, criterion, solver, cfg, name: str, groups: Sequence[str]) -
 
 
 def _tight_psi(problems: Sequence[DesignProblem], xs: Sequence[np.ndarray], tight: Solver) -> list[float]:
-    """psi of designs (one per problem) at tight tolerances, in one batched solve."""
-    pr = problems[0]
-    parts = [full_params(p.space, np.asarray(x)[None]) for p, x in zip(problems, xs)]
-    merged = {k: torch.cat([part[k].reshape(-1)[:1].expand(1) for part in parts]) for k in parts[0]}
-    tr = simulate(pr.system, pr.criterion, merged, solver=tight)
+    """psi of designs (one per problem) at tight tolerances, in one batched solve; not counted."""
+    merged, _ = merge_params(problems, [np.asarray(x)[None] for x in xs])
+    tr = simulate(problems[0].system, problems[0].criterion, merged, solver=tight)
     return [float(v) for v in tr.psi]
 
 
@@ -129,7 +128,6 @@ def _run_all(cfg, system, criterion, solver, jobs, lockstep: bool, callbacks, ck
             ckpt.save()
 
         results[i] = opt.minimize(pr, checkpoint=save, resume=ckpt.data["lbfgs"].get(label))
-        results[i].optimizer = name
         ckpt.data["done"][label] = results[i].to_dict()
         ckpt.save()
         tracker.end_run(concept, name, results[i].to_dict())

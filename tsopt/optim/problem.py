@@ -124,6 +124,19 @@ class DesignProblem:
         return float(tr.psi[0])
 
 
+def merge_params(problems: Sequence[DesignProblem], Us: Sequence) -> tuple[dict[str, torch.Tensor], list[int]]:
+    """One batch of overrides for designs of several problems (frozen values per member).
+
+    ``Us[i]`` are scaled designs ``(B_i, h_i)`` of ``problems[i]``; returns ``{name: (sum B_i,)}``
+    and the sizes ``B_i``.
+    """
+    Us = [np.atleast_2d(np.asarray(U, dtype=np.float64)) for U in Us]
+    parts = [full_params(pr.space, U) for pr, U in zip(problems, Us)]
+    sizes = [len(U) for U in Us]
+    merged = {k: torch.cat([part[k].expand(n) for part, n in zip(parts, sizes)]) for k in parts[0]}
+    return merged, sizes
+
+
 def evaluate_many(problems: Sequence[DesignProblem], Us: Sequence) -> list[np.ndarray]:
     """Evaluate batches of several problems that share system, criterion and solver in ONE solve.
 
@@ -134,11 +147,7 @@ def evaluate_many(problems: Sequence[DesignProblem], Us: Sequence) -> list[np.nd
     for pr in problems[1:]:
         if pr.system is not first.system or pr.criterion is not first.criterion or pr.solver != first.solver:
             raise ValueError("evaluate_many needs problems that share system, criterion and solver")
-    Us = [np.atleast_2d(np.asarray(U, dtype=np.float64)) for U in Us]
-    parts = [full_params(pr.space, U) for pr, U in zip(problems, Us)]
-    names = list(parts[0])
-    sizes = [len(U) for U in Us]
-    merged = {k: torch.cat([part[k].expand(n) for part, n in zip(parts, sizes)]) for k in names}
+    merged, sizes = merge_params(problems, Us)
     t0 = time.perf_counter()
     tr = simulate(first.system, first.criterion, merged, solver=first.solver)
     log.debug("batched solve of %d designs in %.2f s (%d rhs calls)", sum(sizes), time.perf_counter() - t0, tr.nfev)
