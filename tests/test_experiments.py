@@ -207,9 +207,10 @@ def test_bad_input_clear_error(tmp_path, overrides, expected, monkeypatch, capsy
 
 # -- 7. divergence is a result, not a crash -------------------------------------------------
 def test_cmaes_over_full_bounds_with_failing_designs(monkeypatch):
-    # r_min = 0.3 m makes every design with c below ~12 N/m fail at once (its compressed start
-    # r0 < 0.3 m), so a wide population always mixes failing and healthy designs.
-    system = tsopt.ElasticPendulum(t_end=4.0, r_min=0.3)
+    # r_min = 0.8 m makes every design with c in ~[12.5, 17.5] N/m fail at once (its compressed
+    # start r0 < 0.8 m: r0(c) has its minimum 0.79 m near c = 15 under the literal W_ini), so a
+    # wide population always mixes failing and healthy designs.
+    system = tsopt.ElasticPendulum(t_end=4.0, r_min=0.8)
     criterion = tsopt.SquaredStateIntegral("theta")
     problem = tsopt.DesignProblem(system, criterion, tsopt.DesignSpace.for_concept(system, "global"), name="global")
     seen = []

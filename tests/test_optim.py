@@ -39,8 +39,10 @@ def problem(system, concept, **kwargs):
     return DesignProblem(system, CRITERION, DesignSpace.for_concept(system, concept), name=concept, **kwargs)
 
 
-def check_result(res, concept, optimizer, may_fail=False):
-    """Fields every OptimizationResult must have, whatever the optimizer.
+def check_result(res, concept, optimizer, pr, may_fail=False):
+    """Fields every OptimizationResult must have, whatever the optimizer, and the one claim
+    about psi that bookkeeping cannot guarantee: a fresh tight re-simulation of the reported
+    design ``x`` gives the reported ``psi`` (and of the start, ``psi_initial``).
 
     ``may_fail``: CMA-ES samples the whole box and may hit the collapsing corner (k < 0, small
     d), L-BFGS-B from the nominal design does not.
@@ -53,7 +55,11 @@ def check_result(res, concept, optimizer, may_fail=False):
     assert all(0.0 <= v <= 1.0 for v in res.x)
     assert res.feasible is True
     assert math.isfinite(res.psi) and math.isfinite(res.psi_initial)
-    assert res.psi <= res.psi_initial
+    # psi comes from the optimization's solves at the default rtol 3e-8 (forward-sensitivity
+    # solves for L-BFGS-B, batched value solves for CMA-ES); a separate rtol-1e-10 solve agrees
+    # to ~1e-8 (measured); 1e-5 leaves margin and still catches a psi paired with the wrong x
+    assert pr.psi_at(res.x, TIGHT) == pytest.approx(res.psi, rel=1e-5)
+    assert pr.psi_at(pr.space.start(), TIGHT) == pytest.approx(res.psi_initial, rel=1e-5)
     assert res.n_simulations > 0
     assert res.n_failed == sum(res.failure_reasons.values())
     if not may_fail:
@@ -67,7 +73,6 @@ def check_result(res, concept, optimizer, may_fail=False):
     best = [h["psi_best"] for h in res.history]
     assert its == sorted(its) and its[0] == 0
     assert sims == sorted(sims) and sims[-1] <= res.n_simulations
-    assert all(b1 <= b0 for b0, b1 in zip(best, best[1:])), "psi_best must not increase"
     assert best[0] == pytest.approx(res.psi_initial, rel=1e-12)
     assert best[-1] == pytest.approx(res.psi, rel=1e-12)
     json.dumps(res.to_dict())  # serializable (non-finite floats become None)
@@ -90,10 +95,10 @@ def system():
 def test_lbfgsb_small_budget(system, concept):
     pr = problem(system, concept)
     res = LBFGSB(maxiter=5).minimize(pr)
-    check_result(res, concept, "lbfgsb")
+    check_result(res, concept, "lbfgsb", pr)
     assert res.n_gradients > 0 and res.n_gradients == res.n_simulations  # forward: 1 solve each
-    assert res.psi < 0.95 * res.psi_initial  # improves Table 3's design (measured 0.93, 0.15, 0.15)
-    assert res.psi_initial == pytest.approx(0.6508217, rel=1e-6)  # psi of Table 3's design
+    assert res.psi < 0.95 * res.psi_initial  # improves Table 3's design (measured 0.93, 0.71, 0.65)
+    assert res.psi_initial == pytest.approx(0.5190340, rel=1e-6)  # psi of Table 3's design (independent scipy script: 0.51903403)
     # the reported optimum reproduces its psi: the optimization's psi comes from the forward
     # sensitivity solve at rtol 1e-7 (default solver); a separate tight solve agrees to
     # 1.6e-8 (measured); 1e-5 leaves margin
@@ -101,9 +106,51 @@ def test_lbfgsb_small_budget(system, concept):
     assert res.params == pytest.approx(pr.space.physical(res.x), rel=1e-15)
 
 
+@pytest.fixture(scope="module")
+def system20():
+    """t_end = 20 s: the controller concept then has an interior optimum (k ~ 1.7, scanned)."""
+    return ElasticPendulum(t_end=20.0)
+
+
+def _central_fd(pr, u, h=1e-4):
+    """d psi / d u by central differences of tight solves, independent of the optimizer's path."""
+    g = np.zeros(len(u))
+    for i in range(len(u)):
+        e = np.zeros(len(u))
+        e[i] = h
+        g[i] = (pr.psi_at(u + e, TIGHT) - pr.psi_at(u - e, TIGHT)) / (2 * h)
+    return g
+
+
+def test_lbfgsb_stops_at_an_interior_optimum_with_a_small_gradient(system20):
+    pr = problem(system20, "controller")
+    res = LBFGSB().minimize(pr)
+    assert "PROJECTED GRADIENT" in res.stop_reason
+    assert 0.05 < res.x[0] < 0.95  # interior: the projected gradient is the gradient
+    g = _central_fd(pr, np.asarray(res.x))
+    g_start = _central_fd(pr, pr.space.start())
+    # measured |g| = 3e-10 at the optimum (k = 1.84) against 0.048 at the start: a stop at a
+    # non-stationary point (a wrong gradient, a line search fooled by solver noise) shows up
+    # as |g| >~ 1e-3
+    assert abs(g[0]) < 1e-5 and abs(g_start[0]) > 1e-2
+
+
+def test_lbfgsb_optimum_is_not_worse_than_a_grid_scan(system20):
+    # 65 gains in one batched tight solve; the optimum must beat the best grid point (or tie it
+    # to the solver's accuracy): a local optimizer stuck on a slope, or one that reports a psi
+    # for the wrong x, fails this
+    pr = problem(system20, "controller")
+    res = LBFGSB().minimize(pr)
+    U = np.linspace(0.0, 1.0, 65)[:, None]
+    grid = np.array([pr.psi_at(u, TIGHT) for u in U])
+    assert pr.psi_at(res.x, TIGHT) <= grid.min() * (1 + 1e-8)
+    assert abs(res.x[0] - U[grid.argmin(), 0]) <= 1.0 / 64  # and in the grid minimum's cell
+
+
 def test_slsqp_small_budget(system):
-    res = SLSQP(maxiter=3).minimize(problem(system, "structural"))
-    check_result(res, "structural", "slsqp")
+    pr = problem(system, "structural")
+    res = SLSQP(maxiter=3).minimize(pr)
+    check_result(res, "structural", "slsqp", pr)
     assert res.n_gradients > 0
 
 
@@ -114,7 +161,7 @@ def test_lbfgsb_from_a_given_start(system):
     start = pr.psi_at(x0, Solver())
     # psi_initial is psi at x0 (forward-mode solve vs values-only solve: measured 9e-9 apart)
     assert res.psi_initial == pytest.approx(start, rel=1e-5)
-    assert res.psi <= res.psi_initial
+    assert pr.psi_at(res.x, TIGHT) == pytest.approx(res.psi, rel=1e-5)
 
 
 # -- CMA-ES ---------------------------------------------------------------------------------
@@ -122,8 +169,9 @@ def test_lbfgsb_from_a_given_start(system):
 
 @pytest.mark.parametrize("concept", ["structural", "global"])
 def test_cmaes_small_budget(system, concept):
-    res = CMAES(maxiter=3, popsize=4, seed=1).minimize(problem(system, concept))
-    check_result(res, concept, "cmaes", may_fail=True)
+    pr = problem(system, concept)
+    res = CMAES(maxiter=3, popsize=4, seed=1).minimize(pr)
+    check_result(res, concept, "cmaes", pr, may_fail=True)
     assert res.n_gradients == 0
     assert res.n_simulations == 1 + 3 * 4  # the start, then 3 generations of 4
     assert [h["iteration"] for h in res.history] == [0, 1, 2, 3]
@@ -133,15 +181,17 @@ def test_cmaes_small_budget(system, concept):
 
 def test_cmaes_controller_concept(system):
     # the 1-D concept: pycma's std clipping in 1-D needed a workaround (maxstd = box width)
-    res = CMAES(maxiter=3, popsize=4, seed=1).minimize(problem(system, "controller"))
-    check_result(res, "controller", "cmaes", may_fail=True)
+    pr = problem(system, "controller")
+    res = CMAES(maxiter=3, popsize=4, seed=1).minimize(pr)
+    check_result(res, "controller", "cmaes", pr, may_fail=True)
     assert res.n_simulations == 13
     assert res.x[0] > 0.9  # at t_end = 10 s the best gain lies at the upper bound k = 4
 
 
 def test_cmaes_controller_concept_with_the_widest_sigma0(system):
-    res = CMAES(maxiter=3, popsize=4, seed=1, sigma0=1.0).minimize(problem(system, "controller"))
-    check_result(res, "controller", "cmaes", may_fail=True)
+    pr = problem(system, "controller")
+    res = CMAES(maxiter=3, popsize=4, seed=1, sigma0=1.0).minimize(pr)
+    check_result(res, "controller", "cmaes", pr, may_fail=True)
 
 
 def test_cmaes_same_seed_same_run(system):
@@ -177,7 +227,6 @@ def test_lockstep_keeps_each_concepts_frozen_parameters(system):
         for name in set(NOMINAL) - FREE[concept]:
             assert res.params[name] == NOMINAL[name]
         assert res.n_simulations == 1 + 2 * 4
-        assert res.psi <= res.psi_initial
     # all started from Table 3's design, in one batched solve: the same psi_initial up to the
     # rounding of the unit-box round trip of the free parameters (c = 10 + (1/3) * 30)
     assert results[1].psi_initial == pytest.approx(results[0].psi_initial, rel=1e-12)

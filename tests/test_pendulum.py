@@ -30,10 +30,25 @@ def prepared(system, **values):
 # -- initial conditions, eqs. (36)-(42) ------------------------------------------------------
 
 
+def literal_w_ini(m, g, r_eq, theta0, c, r0):
+    """Section 4.2 word for word: "the initial energy due to gravity and the initial stretch of
+    the spring": gravity from the equilibrium position, spring stretch from l0 (eq. 41)."""
+    l0 = r_eq - m * g / c
+    return m * g * (r_eq - r0 * math.cos(theta0)) + 0.5 * c * (r0 - l0) ** 2
+
+
+def above_equilibrium_w_ini(m, g, r_eq, theta0, c, r0):
+    """The other reading: potential energy of the start above that of the equilibrium."""
+    l0 = r_eq - m * g / c
+    V = lambda r, th: -m * g * r * math.cos(th) + 0.5 * c * (r - l0) ** 2  # noqa: E731
+    return V(r0, theta0) - V(r_eq, 0.0)
+
+
+@pytest.mark.parametrize("reading, definition", [("literal", literal_w_ini), ("above_equilibrium", above_equilibrium_w_ini)])
 @pytest.mark.parametrize("branch", ["compressed", "stretched"])
 @pytest.mark.parametrize("c", [10.0, 17.3, 25.0, 40.0])
-def test_initial_state_has_energy_w_ini(c, branch):
-    system = ElasticPendulum(r0_branch=branch)
+def test_initial_state_has_energy_w_ini(c, branch, reading, definition):
+    system = ElasticPendulum(r0_branch=branch, W_ini_reading=reading)
     p = prepared(system, c=c)
     x0 = system.initial_state(p)
     assert x0.shape == (1, 4)
@@ -42,7 +57,9 @@ def test_initial_state_has_energy_w_ini(c, branch):
     assert theta_dot0 == 0.0 and r_dot0 == 0.0  # eqs. (37), (38)
     # eq. (41): rest length from the equilibrium r_eq = 1.5 m
     assert p["l0"].item() == pytest.approx(1.5 - 1.0 * 9.81 / c, abs=ALGEBRA_ATOL)
-    # eq. (42) with W_ini = 8 N m, whatever c
+    # eq. (42) with W_ini = 8 N m, whatever c: the definition written out here, independently
+    # of the model's own energy(), and the model's energy() in the same datum
+    assert definition(1.0, 9.81, 1.5, math.radians(30.0), c, r0) == pytest.approx(8.0, abs=ALGEBRA_ATOL)
     assert system.energy(x0, p).item() == pytest.approx(8.0, abs=ALGEBRA_ATOL)
     if branch == "compressed":
         assert 0.0 < r0 < 1.5  # dr > 0: the mass starts above the equilibrium
@@ -50,15 +67,48 @@ def test_initial_state_has_energy_w_ini(c, branch):
         assert r0 > 1.5
 
 
-def test_initial_state_energy_batched_and_other_scenario():
+def test_the_two_readings_differ_by_the_spring_energy_at_equilibrium():
+    # the literal start has (m g)^2 / (2 c) less energy to spend above the equilibrium, so it
+    # starts closer to it; the difference shrinks as c grows (r0 at c = 20: 0.8288 vs 0.6551 m,
+    # the latter the value the earlier default gave)
+    r0 = {}
+    for reading in ("literal", "above_equilibrium"):
+        system = ElasticPendulum(W_ini_reading=reading)
+        r0[reading] = system.initial_state(prepared(system, c=torch.tensor([10.0, 20.0, 40.0])))[:, 1]
+    assert r0["literal"][1].item() == pytest.approx(0.828823213704, abs=1e-9)
+    assert r0["above_equilibrium"][1].item() == pytest.approx(0.655071252291, abs=1e-9)
+    gap = (r0["literal"] - r0["above_equilibrium"]).tolist()
+    assert all(g > 0 for g in gap) and gap[0] > gap[1] > gap[2]
+
+
+def test_no_literal_start_below_c_min():
+    # the spring alone stores (m g)^2 / (2 c) at the equilibrium; below c_min that exceeds what
+    # W_ini leaves after the angular offset, so no real root of eq. (42) exists
+    a = 9.81 * (1 - math.cos(math.radians(30.0)))
+    c_min = (9.81**2 - a * a) / (2 * (8.0 - 1.5 * a))
+    system = ElasticPendulum()
+    assert system.c_min() == pytest.approx(c_min, rel=1e-14)
+    assert 7.8 < c_min < 7.9
+    at = prepared(system, c=c_min * (1 + 1e-12))
+    assert torch.isfinite(system.initial_state(at)).all()
+    with pytest.raises(ValueError, match="c.lower=7.0"):
+        ElasticPendulum(c={"value": 20.0, "lower": 7.0, "upper": 40.0})
+    # the other reading has a start for every c > 0
+    assert ElasticPendulum(W_ini_reading="above_equilibrium", c={"value": 20.0, "lower": 1.0, "upper": 40.0}).c_min() == 0.0
+
+
+@pytest.mark.parametrize("reading, definition", [("literal", literal_w_ini), ("above_equilibrium", above_equilibrium_w_ini)])
+def test_initial_state_energy_batched_and_other_scenario(reading, definition):
     # a different mass, gravity, angle, r_eq and W_ini; a batch of stiffnesses in one call
-    system = ElasticPendulum(m=2.5, g=9.0, theta0_deg=20.0, r_eq=2.0, W_ini=5.0)
+    system = ElasticPendulum(m=2.5, g=9.0, theta0_deg=20.0, r_eq=2.0, W_ini=50.0, W_ini_reading=reading)
     c = torch.tensor([10.0, 12.0, 30.0, 40.0])
     p = prepared(system, c=c)
     x0 = system.initial_state(p)
     assert x0.shape == (4, 4)
     np.testing.assert_allclose(p["l0"].numpy(), 2.0 - 2.5 * 9.0 / c.numpy(), rtol=0, atol=ALGEBRA_ATOL)
-    np.testing.assert_allclose(system.energy(x0, p).detach().numpy(), 5.0, rtol=0, atol=ALGEBRA_ATOL)
+    np.testing.assert_allclose(system.energy(x0, p).detach().numpy(), 50.0, rtol=0, atol=ALGEBRA_ATOL)
+    for ci, r0 in zip(c.tolist(), x0[:, 1].tolist()):
+        assert definition(2.5, 9.0, 2.0, math.radians(20.0), ci, r0) == pytest.approx(50.0, abs=ALGEBRA_ATOL)
 
 
 def test_initial_length_is_differentiable_in_c():
@@ -111,7 +161,8 @@ RHS_RTOL, RHS_ATOL = 1e-12, 1e-11
 
 @pytest.mark.parametrize("batched_params", [False, True])
 def test_fused_rhs_equals_standard_form_and_paper(batched_params):
-    system = ElasticPendulum(m=2.5, g=9.0)  # m != 1 so that per-unit-mass terms are exercised
+    # m != 1 so that per-unit-mass terms are exercised; W_ini = 50 N m so that a start exists
+    system = ElasticPendulum(m=2.5, g=9.0, W_ini=50.0)
     B = 16
     x = random_states(B)
     rng = np.random.default_rng(1)
@@ -228,6 +279,7 @@ def test_damping_dissipates_energy():
         (dict(t_end=-10.0), "t_end="),
         (dict(r_min=0.0), "r_min="),
         (dict(r0_branch="sideways"), "r0_branch"),
+        (dict(W_ini_reading="pivot"), "W_ini_reading"),
         (dict(W_ini=1.0), "W_ini"),  # below m g r_eq (1 - cos 30 deg) = 1.97 N m
         (dict(W_ini=-8.0), "W_ini"),
     ],
@@ -238,10 +290,25 @@ def test_bad_inputs_raise_naming_the_key(kwargs, key):
 
 
 def test_w_ini_just_above_the_angular_offset_is_accepted():
+    # the smallest W_ini with a start at every c > 0 (energies measured from the equilibrium)
     offset = 1.0 * 9.81 * 1.5 * (1 - math.cos(math.radians(30.0)))
-    system = ElasticPendulum(W_ini=offset + 1e-3)
+    system = ElasticPendulum(W_ini=offset + 1e-3, W_ini_reading="above_equilibrium")
     for c in (10.0, 40.0):
         p = prepared(system, c=c)
         x0 = system.initial_state(p)
         assert torch.isfinite(x0).all()
         assert system.energy(x0, p).item() == pytest.approx(offset + 1e-3, abs=ALGEBRA_ATOL)
+
+
+def test_literal_w_ini_with_c_min_at_the_lower_bound_is_accepted():
+    # the smallest W_ini whose literal start exists over Table 3's bounds: c_min = c.lower = 10
+    a = 9.81 * (1 - math.cos(math.radians(30.0)))
+    w = 1.5 * a + (9.81**2 - a * a) / 20.0 + 1e-9
+    system = ElasticPendulum(W_ini=w)
+    for c in (10.0, 40.0):
+        p = prepared(system, c=c)
+        x0 = system.initial_state(p)
+        assert torch.isfinite(x0).all()
+        assert system.energy(x0, p).item() == pytest.approx(w, abs=ALGEBRA_ATOL)
+    with pytest.raises(ValueError, match="no start with W_ini"):
+        ElasticPendulum(W_ini=w - 1e-3)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 from hydra import compose, initialize_config_module
 
 import tsopt
@@ -43,14 +44,33 @@ def test_benchmark_smoke(tmp_path):
         assert set(r["params"]) == {"c", "d", "k"}
         assert r["feasible"] is True
         assert r["n_simulations"] > 0 and r["history"]
-        assert r["psi"] <= r["psi_initial"] + 1e-12
         if r["concept"] == "controller":  # frozen parameters stay at Table 3's values
             assert (r["params"]["c"], r["params"]["d"]) == (20.0, 1.0)
         if r["concept"] == "structural":
             assert r["params"]["k"] == 1.0
         if r["optimizer"] == "lbfgsb":
             assert r["n_gradients"] > 0
+    # the reported psi belongs to the reported design: a fresh solo solve of each run's params
+    # (not the study's own batched re-evaluation); rtol 3e-8 optimization solves against
+    # rtol 1e-10 here agree to ~1e-8 (measured), 1e-5 leaves margin
+    system = tsopt.ElasticPendulum(t_end=4.0)
+    for r in runs:
+        params = {k: torch.tensor([v], dtype=torch.float64) for k, v in r["params"].items()}
+        fresh = tsopt.simulate(system, tsopt.SquaredStateIntegral("theta"), params, solver=tsopt.Solver(rtol=1e-10, atol=1e-12))
+        assert fresh.psi.item() == pytest.approx(r["psi"], rel=1e-5), (r["concept"], r["optimizer"])
+        assert r["psi_tight"] == pytest.approx(fresh.psi.item(), rel=1e-8)
+    # section 4.3's question: the best structural (c, d) with the best controller k, re-simulated
+    comb = on_disk["separate_optima_combined"]
+    best = {c: min((r for r in runs if r["concept"] == c), key=lambda r: r["psi_tight"]) for c in ("controller", "structural")}
+    assert comb["params"] == {"c": best["structural"]["params"]["c"], "d": best["structural"]["params"]["d"],
+                              "k": best["controller"]["params"]["k"]}
+    params = {k: torch.tensor([v], dtype=torch.float64) for k, v in comb["params"].items()}
+    fresh = tsopt.simulate(system, tsopt.SquaredStateIntegral("theta"), params, solver=tsopt.Solver(rtol=1e-10, atol=1e-12))
+    assert comb["failed"] is bool(fresh.failed[0])
+    if not comb["failed"]:
+        assert comb["psi"] == pytest.approx(fresh.psi.item(), rel=1e-8)
     table = (tmp_path / "results.md").read_text()
+    assert "separate optima applied together" in table
     assert "Paper, Table 4" in table and table.count("| global |") == 3
     for name in ("fig7_original.png", "fig8_optimized.png", "convergence.png", "trajectories.npz"):
         assert (tmp_path / name).stat().st_size > 0
@@ -90,15 +110,23 @@ def test_readme_api_example_runs():
         problem = tsopt.DesignProblem(system, criterion, space, sensitivity="forward", name=concept)
         for optimizer in [tsopt.LBFGSB(maxiter=2), tsopt.CMAES(seed=1, maxiter=2, popsize=4)]:
             result = optimizer.minimize(problem)
-            assert result.psi <= result.psi_initial + 1e-12
+            assert problem.psi_at(result.x, tsopt.Solver(rtol=1e-10, atol=1e-12)) == pytest.approx(result.psi, rel=1e-5)
             assert result.concept == concept and result.optimizer == optimizer.name
 
 
 @pytest.mark.slow
 def test_full_benchmark(tmp_path):
-    record = run(_cfg(["experiment=pendulum_benchmark", "progress=false"]), output_dir=tmp_path)
+    # the reproduction claim of experiments/pendulum/README.md: from Table 3's start, L-BFGS-B
+    # lands on Table 4's structural and global designs to the printed digits
+    record = run(_cfg(["experiment=pendulum_benchmark", "progress=false", "figures=false"]), output_dir=tmp_path)
+    rows = {(r["concept"], r["optimizer"]): r for r in record["runs"]}
     for r in record["runs"]:
         assert r["feasible"]
         assert r["psi_tight"] < r["psi_initial_tight"]
-        best = [h["psi_best"] for h in r["history"]]
-        assert all(b <= a + 1e-15 for a, b in zip(best, best[1:]))
+    s = rows["structural", "lbfgsb"]["params"]
+    assert s["c"] == pytest.approx(25.08, abs=0.01) and s["d"] == pytest.approx(0.387, abs=0.001)
+    g = rows["global", "lbfgsb"]["params"]
+    assert g["c"] == 40.0 and g["k"] == 4.0 and g["d"] == pytest.approx(0.135, abs=0.0015)
+    # the controller optimum: -1.347 (the paper prints -0.134, see the README)
+    assert rows["controller", "lbfgsb"]["params"]["k"] == pytest.approx(-1.347, abs=0.001)
+    assert rows["controller", "cmaes"]["params"]["k"] == pytest.approx(-1.347, abs=0.001)

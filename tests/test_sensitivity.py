@@ -93,7 +93,9 @@ def test_reference_gradient_is_not_degenerate(reference10):
     # every component matters at the nominal design, so the comparisons test all three
     _, g = reference10["nominal"]
     assert np.all(np.abs(g) > 0.1)
-    np.testing.assert_allclose(g, [1.3364391, -3.860965, -0.2156869], rtol=1e-6)
+    # an independent scipy script of eqs. (33)-(34), (41)-(42), rtol 1e-12, central fd h = 1e-4:
+    # [1.5008033, -1.9793732, -0.1689516]
+    np.testing.assert_allclose(g, [1.5008035, -1.9793719, -0.1689516], rtol=1e-6)
 
 
 # -- adjoint --------------------------------------------------------------------------------
@@ -137,7 +139,7 @@ def test_gradient_methods_agree_t100(pendulum100, method):
     ev = evaluate(system, space, NOMINAL, method)
     assert rel_err(ev.grad[0], ref.grad[0]) < GRAD_RTOL
     assert ev.psi[0] == pytest.approx(ref.psi[0], rel=PSI_RTOL)
-    assert ev.psi[0] == pytest.approx(1.4865926, rel=1e-6)  # psi of the original design
+    assert ev.psi[0] == pytest.approx(1.2762805, rel=1e-6)  # psi of the original design (independent script: 1.27628046)
 
 
 def test_backprop_gradient_agrees_t100(pendulum100):
@@ -172,8 +174,9 @@ def test_batched_forward_sensitivities_equal_one_by_one(pendulum10):
     for i in range(3):
         solo = value_and_grad(system, CRITERION, space, U[i], solver, "forward")
         # RMS error norm over the batch: different steps, solver-accuracy agreement; measured
-        # 1.5e-11 (grad) and 7e-12 (psi) at rtol 1e-10; 1e-9 keeps margin
-        assert rel_err(batch.grad[i], solo.grad[0]) < 1e-9
+        # up to 1.6e-9 (grad, Table 4's global design, |dpsi/du| ~ 33) and 7e-12 (psi) at
+        # rtol 1e-10; 1e-8 keeps margin
+        assert rel_err(batch.grad[i], solo.grad[0]) < 1e-8
         assert batch.psi[i] == pytest.approx(solo.psi[0], rel=1e-9)
     assert rel_err(batch.grad[0], batch.grad[2]) > 0.1  # the designs really differ
 

@@ -244,10 +244,11 @@ def test_design_collapsing_mid_run_fails_alone(short_pendulum, criterion):
     ids=["scipy", "torchdiffeq", "scipy-forward"],
 )
 def test_design_invalid_from_the_start_fails_alone(criterion, solver, sensitivity):
-    # r_min = 0.7 m: the compressed start r0 = 0.655 m of c = 20 is outside the domain at
-    # t = 0, while c = 25 and c = 40 start at r0 = 0.751 m and 0.917 m, their minimum lengths
-    system = ElasticPendulum(t_end=2.0, r_min=0.7)
-    c = torch.tensor([25.0, 20.0, 40.0])
+    # r_min = 0.85 m: the compressed start r0 = 0.793 m of c = 15 is outside the domain at
+    # t = 0, while c = 30 and c = 40 start at r0 = 0.911 m and 0.975 m, their minimum lengths
+    # over the 2 s (measured)
+    system = ElasticPendulum(t_end=2.0, r_min=0.85)
+    c = torch.tensor([30.0, 15.0, 40.0])
     kw = dict(sensitivity=sensitivity, wrt=["c", "d"]) if sensitivity else {}
     batch = simulate(system, criterion, {"c": c}, solver=solver, **kw)
     assert batch.failed.tolist() == [False, True, False]

@@ -31,6 +31,7 @@ class PendulumConf:
     d: ParamConf = field(default_factory=lambda: ParamConf(1.0, 0.1, 10.0))  # N s/m
     k: ParamConf = field(default_factory=lambda: ParamConf(1.0, -4.0, 4.0))  # m/(s rad^2)
     r0_branch: str = "compressed"
+    W_ini_reading: str = "literal"
     t_end: float = 100.0  # s
     r_min: float = 0.01  # m
 

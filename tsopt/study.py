@@ -159,27 +159,72 @@ def _run_all(cfg, system, criterion, solver, jobs, lockstep: bool, callbacks, ck
     return [results[i] for i in range(len(jobs))], [problems[i] for i in range(len(jobs))]
 
 
-def _markdown(experiment: str, runs: Sequence[Mapping], paper: Sequence[Mapping] | None) -> str:
+def _separate_optima_combined(system, criterion, runs: Sequence[Mapping], tight: Solver) -> dict | None:
+    """The paper's question of section 4.3: do the separate optima, applied together, reach the
+    global one? The best structural run's structural parameters with the best controller run's
+    control parameters, evaluated at tight tolerance; None unless all three concepts ran."""
+    best: dict[str, Mapping] = {}
+    for r in runs:
+        psi = r["psi_tight"] if r.get("psi_tight") is not None else r["psi"]
+        if r["concept"] in ("controller", "structural", "global") and (
+            r["concept"] not in best or psi < best[r["concept"]]["_psi"]
+        ):
+            best[r["concept"]] = {**r, "_psi": psi}
+    if len(best) < 3:
+        return None
+    groups = {name: p.group for name, p in design_parameters(system).items()}
+    params = {name: best["controller" if g == "control" else "structural"]["params"][name] for name, g in groups.items()}
+    tr = simulate(system, criterion, {k: torch.tensor([v], dtype=torch.float64) for k, v in params.items()}, solver=tight)
+    failed = bool(tr.failed[0])
+    return {"params": params, "psi": None if failed else float(tr.psi[0]), "failed": failed,
+            "failure_reason": tr.reasons[0] if failed else "", "psi_global": best["global"]["_psi"],
+            "from": {c: best[c]["optimizer"] for c in ("controller", "structural", "global")}}
+
+
+def _markdown(experiment: str, runs: Sequence[Mapping], paper: Sequence[Mapping] | None,
+              combined: Mapping | None = None) -> str:
+    def tight(r, key):
+        return r[f"{key}_tight"] if r.get(f"{key}_tight") is not None else r[key]
+
+    paper_by = {r["concept"]: r for r in paper or []}
+    best: dict[str, Mapping] = {}
+    for r in runs:
+        if r["concept"] not in best or tight(r, "psi") < tight(best[r["concept"]], "psi"):
+            best[r["concept"]] = r
     lines = [f"# {experiment}", "", "psi = int_0^T theta^2 dt (rad^2 s), re-evaluated at tight tolerance (psi_tight).", ""]
-    lines += [
-        "| concept | optimizer | c (N/m) | d (N s/m) | k | psi | psi start | simulations | gradients | failed | wall (s) | stop |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
+    head = "| concept | optimizer | c (N/m) | d (N s/m) | k | psi | psi start |"
+    rule = "|---|---|---|---|---|---|---|"
+    if paper_by:
+        head += " paper's design (c, d, k) | psi of the paper's design here |"
+        rule += "---|---|"
+    lines += [head + " simulations | gradients | failed | wall (s) | stop | note |", rule + "---|---|---|---|---|---|"]
     for r in runs:
         p = r["params"]
-        psi = r["psi_tight"] if r.get("psi_tight") is not None else r["psi"]
-        psi0 = r["psi_initial_tight"] if r.get("psi_initial_tight") is not None else r["psi_initial"]
-        lines.append(
-            f"| {r['concept']} | {r['optimizer']} | {p.get('c', float('nan')):.4g} | {p.get('d', float('nan')):.4g} | "
-            f"{p.get('k', float('nan')):.4g} | {psi:.6g} | {psi0:.6g} | {r['n_simulations']} | {r['n_gradients']} | "
-            f"{r['n_failed']} | {r['wall_s']:.1f} | {r['stop_reason']} |"
-        )
+        psi = tight(r, "psi")
+        cells = [r["concept"], r["optimizer"]] + [f"{p.get(k, float('nan')):.4g}" for k in ("c", "d", "k")]
+        cells += [f"{psi:.6g}", f"{tight(r, 'psi_initial'):.6g}"]
+        if paper_by:
+            ref = paper_by.get(r["concept"])
+            cells += [", ".join(f"{ref['params'][k]:g}" for k in ("c", "d", "k")), f"{ref['psi']:.6g}"] if ref else ["", ""]
+        b = best[r["concept"]]
+        note = ""
+        if psi > tight(b, "psi") * (1 + 1e-6):
+            note = f"local minimum: {psi / tight(b, 'psi') - 1:.0%} above the best of this concept ({b['optimizer']})"
+        cells += [str(r["n_simulations"]), str(r["n_gradients"]), str(r["n_failed"]), f"{r['wall_s']:.1f}", r["stop_reason"], note]
+        lines.append("| " + " | ".join(cells) + " |")
     if paper:
         lines += ["", "Paper, Table 4 (parameters as printed; psi of those parameters evaluated in this model):", ""]
         lines += ["| concept | c (N/m) | d (N s/m) | k | psi in this model |", "|---|---|---|---|---|"]
         for r in paper:
             p = r["params"]
             lines.append(f"| {r['concept']} | {p['c']:g} | {p['d']:g} | {p['k']:g} | {r['psi']:.6g} |")
+    if combined:
+        design = ", ".join(f"{k} = {v:.4g}" for k, v in combined["params"].items())
+        lines += ["", f"The separate optima applied together ({design}; structural from {combined['from']['structural']}, "
+                  f"control from {combined['from']['controller']}): "
+                  + (f"the simulation fails ({combined['failure_reason']})" if combined["failed"] else f"psi = {combined['psi']:.6g}")
+                  + ", against the global "
+                  f"optimum's {combined['psi_global']:.6g} ({combined['from']['global']})."]
     return "\n".join(lines) + "\n"
 
 
@@ -287,6 +332,7 @@ def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> di
             params = {k: torch.tensor([TABLE4[c][k] for c in concepts], dtype=torch.float64) for k in ("c", "d", "k")}
             tr = simulate(system, criterion, params, solver=tight)
             paper = [{"concept": c, "params": TABLE4[c], "psi": float(v)} for c, v in zip(concepts, tr.psi)]
+    combined = _separate_optima_combined(system, criterion, runs, tight)
     record = {
         "experiment": str(cfg.experiment_name),
         "status": "completed",
@@ -299,9 +345,11 @@ def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> di
     }
     if paper is not None:
         record["paper_table4"] = paper
+    if combined is not None:
+        record["separate_optima_combined"] = combined
     if cfg.figures:
         _figures(out, system, criterion, solver, runs, int(cfg.plot_points))
-    write_atomic(out / "results.md", _markdown(record["experiment"], runs, paper))
+    write_atomic(out / "results.md", _markdown(record["experiment"], runs, paper, combined))
     write_json(out / "results.json", record)  # last: its presence means the run completed
     log.info("results written to %s", out)
     return record

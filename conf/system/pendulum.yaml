@@ -14,6 +14,7 @@ model:
   d: {value: 1.0, lower: 0.1, upper: 10.0}     # N s/m
   k: {value: 1.0, lower: -4.0, upper: 4.0}     # m/(s rad^2), eq. (34)
   r0_branch: compressed  # root of the energy condition (42): compressed | stretched
+  W_ini_reading: literal  # literal: gravity from r_eq + spring stretch from l0 (sec. 4.2) | above_equilibrium
   t_end: 100.0      # s, eq. (43)
   r_min: 0.01       # m; shorter is a failed (collapsed) design
 criterion:

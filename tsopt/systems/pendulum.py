@@ -19,6 +19,9 @@ TABLE3 = {
     "d": dict(value=1.0, lower=0.1, upper=10.0),
     "k": dict(value=1.0, lower=-4.0, upper=4.0),
 }
+#: Readings of "W_ini is the initial energy due to gravity and the initial stretch of the
+#: spring" (section 4.2); see ElasticPendulum.
+W_INI_READINGS = ("literal", "above_equilibrium")
 #: Table 4 of the paper: the reported optima (parenthesised values were frozen).
 TABLE4 = {
     "controller": {"c": 20.0, "d": 1.0, "k": -0.134},
@@ -57,23 +60,39 @@ class ElasticPendulum(AbstractStandardFormSystem):
 
     Initial conditions (section 4.2): ``theta(0) = theta0``, ``theta'(0) = r'(0) = 0`` and
     ``r(0) = r_eq - dr`` with the rest length ``l0 = r_eq - m g / c`` (eq. 41) and ``dr`` from
-    the constant initial energy (eq. 42). We read ``W_ini`` as the potential energy (gravity plus
-    spring) of the initial state above that of the equilibrium ``(theta, r) = (0, r_eq)``:
-    with ``V(r, theta) = -m g r cos(theta) + c (r - l0)^2 / 2``,
-    ``W_ini = V(r0, theta0) - V(r_eq, 0)``, which gives the quadratic
+    the constant initial energy (eq. 42). Section 4.2 defines the energy it holds constant as
+    "W_ini is the initial energy due to gravity and the initial stretch of the spring", and the
+    default reading, ``W_ini_reading="literal"``, takes it word for word: gravity measured from
+    the equilibrium position, plus the energy of the spring's stretch from its unstretched
+    length ``l0``,
 
-        c dr^2 / 2 - m g (1 - cos theta0) dr + m g r_eq (1 - cos theta0) - W_ini = 0.
+        W_ini = m g (r_eq - r0 cos theta0) + c (r0 - l0)^2 / 2,
 
-    Its two roots are the two branches: ``"compressed"`` (``dr > 0``: the mass starts above
-    its equilibrium, the literal sign of eq. 42, the default) and ``"stretched"`` (``dr < 0``).
-    ``dr`` is computed in torch from ``c``, so gradients see how the start moves with the
-    design, and ``W_ini`` holds for every ``c`` (tested).
+    so with ``a = m g (1 - cos theta0)`` and ``r0 - l0 = m g / c - dr``
+
+        c dr^2 / 2 - a dr + a r_eq + (m g)^2 / (2 c) - W_ini = 0.
+
+    ``W_ini_reading="above_equilibrium"`` (this code's reading before issue 7) measures the
+    spring energy from the equilibrium as well, ``W_ini = V(r0, theta0) - V(r_eq, 0)`` with
+    ``V(r, theta) = -m g r cos(theta) + c (r - l0)^2 / 2``: the same quadratic without the
+    spring energy stored at the equilibrium, ``(m g)^2 / (2 c)``. That term depends on the
+    design variable ``c``, so the two readings move the start differently as ``c`` varies.
+    The literal reading reproduces Table 4's structural and global designs from Table 3's
+    start with nothing tuned (experiments/pendulum/README.md); the other does not.
+
+    The quadratic's two roots are the two branches: ``"compressed"`` (``dr > 0``: the mass
+    starts above its equilibrium, the literal sign of eq. 42, the default) and ``"stretched"``
+    (``dr < 0``). ``dr`` is computed in torch from ``c``, so gradients see how the start moves
+    with the design, and ``W_ini`` holds for every ``c`` (tested). Under the literal reading a
+    start with energy ``W_ini`` exists only for ``c >= c_min`` (:meth:`c_min`; 7.83 N/m for
+    the paper's data), because the spring alone stores ``(m g)^2 / (2 c)`` at the equilibrium.
 
     Args:
         m: mass (kg). g: gravitational acceleration (m/s^2).
         theta0_deg: initial angle (deg). r_eq: equilibrium length (m). W_ini: initial energy (N m).
         c, d, k: a number (the nominal value, Table 3's bounds) or ``{value, lower, upper}``.
         r0_branch: ``"compressed"`` or ``"stretched"``, see above.
+        W_ini_reading: ``"literal"`` (default) or ``"above_equilibrium"``, see above.
         t_end: final time of the criterion (s), eq. (43).
         r_min: a design whose length falls below this (m) is marked failed (the model's
             ``1/r`` term is singular at ``r = 0``).
@@ -95,6 +114,7 @@ class ElasticPendulum(AbstractStandardFormSystem):
         d: ParamLike = 1.0,
         k: ParamLike = 1.0,
         r0_branch: str = "compressed",
+        W_ini_reading: str = "literal",
         t_end: float = 100.0,
         r_min: float = 0.01,
     ) -> None:
@@ -111,6 +131,11 @@ class ElasticPendulum(AbstractStandardFormSystem):
                 f"pendulum: r0_branch='{r0_branch}' is unknown; allowed: compressed, stretched"
             )
         self.r0_branch = r0_branch
+        if W_ini_reading not in W_INI_READINGS:
+            raise ValueError(
+                f"pendulum: W_ini_reading='{W_ini_reading}' is unknown; allowed: {', '.join(W_INI_READINGS)}"
+            )
+        self.W_ini_reading = W_ini_reading
         gravity_offset = self.m * self.g * self.r_eq * (1.0 - math.cos(self.theta0))
         if not gravity_offset < self.W_ini:
             # For W_ini below the potential of the offset angle at r = r_eq the energy
@@ -124,6 +149,12 @@ class ElasticPendulum(AbstractStandardFormSystem):
         self.k = _param(k, TABLE3["k"], unit="m/(s rad^2)", group="control", name="k")
         if not self.c.lower.item() > 0:
             raise ValueError(f"pendulum: stiffness c must stay > 0 over its bounds; got c.lower={self.c.lower.item()}")
+        if not self.c.lower.item() >= self.c_min():
+            raise ValueError(
+                f"pendulum: no start with W_ini={self.W_ini} N m exists for c < {self.c_min():.4g} N/m under "
+                f"W_ini_reading='{self.W_ini_reading}' (the spring alone stores (m g)^2 / (2 c) at the "
+                f"equilibrium); got c.lower={self.c.lower.item()}: raise c.lower or W_ini"
+            )
         if not self.d.lower.item() >= 0:
             raise ValueError(f"pendulum: damping d must stay >= 0 over its bounds; got d.lower={self.d.lower.item()}")
 
@@ -136,10 +167,25 @@ class ElasticPendulum(AbstractStandardFormSystem):
             "c_m": c / self.m, "d_m": d / self.m,  # per unit mass, for rhs
         }
 
+    def _spring_at_equilibrium(self, c):
+        """Spring energy stored at the equilibrium, ``(m g)^2 / (2 c)`` (N m), under the
+        literal reading; zero when energies are measured from the equilibrium."""
+        if self.W_ini_reading == "above_equilibrium":
+            return 0.0 * c
+        return (self.m * self.g) ** 2 / (2.0 * c)
+
+    def c_min(self) -> float:
+        """Smallest stiffness (N/m) for which a start with energy ``W_ini`` exists."""
+        a = self.m * self.g * (1.0 - math.cos(self.theta0))
+        if self.W_ini_reading == "above_equilibrium":
+            return 0.0  # the discriminant a^2 + 2 c (W_ini - a r_eq) is positive for every c > 0
+        # discriminant a^2 - 2 c (a r_eq - W_ini) - (m g)^2 >= 0
+        return max(((self.m * self.g) ** 2 - a * a) / (2.0 * (self.W_ini - a * self.r_eq)), 0.0)
+
     def delta_r(self, c: torch.Tensor) -> torch.Tensor:
         """``dr`` of eq. (42) for stiffness ``c`` (N/m); see the class docstring."""
         a = self.m * self.g * (1.0 - math.cos(self.theta0))
-        disc = a * a - 2.0 * c * (a * self.r_eq - self.W_ini)
+        disc = a * a - 2.0 * c * (a * self.r_eq + self._spring_at_equilibrium(c) - self.W_ini)
         sign = 1.0 if self.r0_branch == "compressed" else -1.0
         return (a + sign * torch.sqrt(disc)) / c
 
@@ -192,13 +238,18 @@ class ElasticPendulum(AbstractStandardFormSystem):
 
     # -- diagnostics ----------------------------------------------------------------------
     def energy(self, x: torch.Tensor, p: Params) -> torch.Tensor:
-        """Mechanical energy (N m) above the equilibrium ``(0, r_eq)``, ``(B,)`` or ``(T, B)``.
+        """Mechanical energy (N m) in the datum of ``W_ini_reading``, ``(B,)`` or ``(T, B)``.
 
-        Conserved when ``d = 0`` and ``k = 0``; equals ``W_ini`` at the initial state.
+        Kinetic energy plus gravity measured from the equilibrium height ``r_eq`` plus the
+        spring energy, measured from the unstretched length (``"literal"``) or from the
+        equilibrium (``"above_equilibrium"``). Conserved when ``d = 0`` and ``k = 0``; equals
+        ``W_ini`` at the initial state.
         """
         theta, r, theta_dot, r_dot = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
         c, l0 = p["c"], p["l0"]
         kinetic = 0.5 * self.m * (r_dot * r_dot + r * r * theta_dot * theta_dot)
-        potential = -self.m * self.g * r * namespace(x).cos(theta) + 0.5 * c * (r - l0) ** 2
-        v_eq = -self.m * self.g * self.r_eq + 0.5 * c * (self.r_eq - l0) ** 2
-        return kinetic + potential - v_eq
+        gravity = self.m * self.g * (self.r_eq - r * namespace(x).cos(theta))
+        spring = 0.5 * c * (r - l0) ** 2
+        if self.W_ini_reading == "above_equilibrium":
+            spring = spring - 0.5 * c * (self.r_eq - l0) ** 2
+        return kinetic + gravity + spring

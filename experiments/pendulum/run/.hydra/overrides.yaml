@@ -1,1 +1,0 @@
-- experiment=pendulum_benchmark

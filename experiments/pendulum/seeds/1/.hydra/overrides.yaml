@@ -1,5 +1,0 @@
-- experiment=pendulum_benchmark
-- benchmark.optimizers=[cmaes]
-- benchmark.optimizer_configs.cmaes.seed=2
-- figures=False
-- progress=False

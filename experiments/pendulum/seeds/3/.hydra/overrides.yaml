@@ -1,5 +1,0 @@
-- experiment=pendulum_benchmark
-- benchmark.optimizers=[cmaes]
-- benchmark.optimizer_configs.cmaes.seed=4
-- figures=False
-- progress=False
