@@ -1,0 +1,4 @@
+- experiment=pendulum_benchmark
+- benchmark.optimizers=[cmaes]
+- benchmark.optimizer_configs.cmaes.seed=2
+- figures=False

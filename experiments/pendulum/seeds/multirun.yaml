@@ -1,0 +1,275 @@
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: experiments/pendulum/seeds
+    subdir: ${hydra.job.num}
+  launcher:
+    _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
+  sweeper:
+    _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
+    max_batch_size: null
+    params: null
+  help:
+    app_name: ${hydra.job.name}
+    header: '${hydra.help.app_name} is powered by Hydra.
+
+      '
+    footer: 'Powered by Hydra (https://hydra.cc)
+
+      Use --hydra-help to view Hydra specific help
+
+      '
+    template: '${hydra.help.header}
+
+      == Configuration groups ==
+
+      Compose your configuration from those groups (group=option)
+
+
+      $APP_CONFIG_GROUPS
+
+
+      == Config ==
+
+      Override anything in the config (foo.bar=value)
+
+
+      $CONFIG
+
+
+      ${hydra.help.footer}
+
+      '
+  hydra_help:
+    template: 'Hydra (${hydra.runtime.version})
+
+      See https://hydra.cc for more info.
+
+
+      == Flags ==
+
+      $FLAGS_HELP
+
+
+      == Configuration groups ==
+
+      Compose your configuration from those groups (For example, append hydra/job_logging=disabled
+      to command line)
+
+
+      $HYDRA_CONFIG_GROUPS
+
+
+      Use ''--cfg hydra'' to Show the Hydra config.
+
+      '
+    hydra_help: ???
+  hydra_logging:
+    version: 1
+    formatters:
+      simple:
+        format: '[%(asctime)s][HYDRA] %(message)s'
+    handlers:
+      console:
+        class: logging.StreamHandler
+        formatter: simple
+        stream: ext://sys.stdout
+    root:
+      level: INFO
+      handlers:
+      - console
+    loggers:
+      logging_example:
+        level: DEBUG
+    disable_existing_loggers: false
+  job_logging:
+    version: 1
+    formatters:
+      simple:
+        format: '[%(asctime)s][%(name)s][%(levelname)s] - %(message)s'
+    handlers:
+      console:
+        class: logging.StreamHandler
+        formatter: simple
+        stream: ext://sys.stdout
+      file:
+        class: logging.FileHandler
+        formatter: simple
+        filename: ${hydra.runtime.output_dir}/${hydra.job.name}.log
+    root:
+      level: INFO
+      handlers:
+      - console
+      - file
+    disable_existing_loggers: false
+  env: {}
+  mode: MULTIRUN
+  searchpath: []
+  callbacks: {}
+  output_subdir: .hydra
+  overrides:
+    hydra:
+    - hydra.sweep.dir=experiments/pendulum/seeds
+    - hydra.mode=MULTIRUN
+    task:
+    - experiment=pendulum_benchmark
+    - benchmark.optimizers=[cmaes]
+    - benchmark.optimizer_configs.cmaes.seed=1,2,3,4
+    - figures=false
+  job:
+    name: cli
+    chdir: false
+    override_dirname: benchmark.optimizer_configs.cmaes.seed=1,2,3,4,benchmark.optimizers=[cmaes],experiment=pendulum_benchmark,figures=false
+    id: ???
+    num: ???
+    config_name: config
+    env_set: {}
+    env_copy: []
+    config:
+      override_dirname:
+        kv_sep: '='
+        item_sep: ','
+        exclude_keys: []
+  runtime:
+    version: 1.3.8
+    version_base: '1.3'
+    cwd: /work/main
+    config_sources:
+    - path: hydra.conf
+      schema: pkg
+      provider: hydra
+    - path: tsopt.conf
+      schema: pkg
+      provider: main
+    - path: ''
+      schema: structured
+      provider: schema
+    output_dir: ???
+    choices:
+      experiment: pendulum_benchmark
+      benchmark: benchmark_schema
+      concept@benchmark.concept_configs.global: global
+      concept@benchmark.concept_configs.structural: structural
+      concept@benchmark.concept_configs.controller: controller
+      optimizer@benchmark.optimizer_configs.cmaes: cmaes
+      optimizer@benchmark.optimizer_configs.lbfgsb: lbfgsb
+      tracking: none
+      solver: default
+      sensitivity: forward
+      optimizer: lbfgsb
+      concept: global
+      system: pendulum
+      hydra/env: default
+      hydra/callbacks: null
+      hydra/job_logging: default
+      hydra/hydra_logging: default
+      hydra/hydra_help: default
+      hydra/help: default
+      hydra/sweeper: basic
+      hydra/launcher: basic
+      hydra/output: default
+  verbose: false
+system:
+  name: pendulum
+  model:
+    _target_: tsopt.ElasticPendulum
+    m: 1.0
+    g: 9.81
+    theta0_deg: 30.0
+    r_eq: 1.5
+    W_ini: 8.0
+    c:
+      value: 20.0
+      lower: 10.0
+      upper: 40.0
+    d:
+      value: 1.0
+      lower: 0.1
+      upper: 10.0
+    k:
+      value: 1.0
+      lower: -4.0
+      upper: 4.0
+    r0_branch: compressed
+    W_ini_reading: literal
+    t_end: 100.0
+    r_min: 0.01
+  criterion:
+    _target_: tsopt.SquaredStateIntegral
+    state: theta
+    weight: 1.0
+concept:
+  name: global
+  groups:
+  - structural
+  - control
+optimizer:
+  _target_: tsopt.LBFGSB
+  maxiter: 100
+  maxfun: 150
+  ftol: 1.0e-09
+  gtol: 1.0e-06
+sensitivity:
+  method: forward
+  fd_step: 1.0e-06
+solver:
+  _target_: tsopt.Solver
+  backend: scipy
+  method: DOP853
+  rtol: 3.0e-08
+  atol: 3.0e-10
+  adjoint_grid: 201
+tight:
+  rtol: 1.0e-11
+  atol: 1.0e-13
+benchmark:
+  name: pendulum_benchmark
+  concepts:
+  - controller
+  - structural
+  - global
+  optimizers:
+  - cmaes
+  lockstep: true
+  concept_configs:
+    controller:
+      name: controller
+      groups:
+      - control
+    structural:
+      name: structural
+      groups:
+      - structural
+    global:
+      name: global
+      groups:
+      - structural
+      - control
+  optimizer_configs:
+    lbfgsb:
+      _target_: tsopt.LBFGSB
+      maxiter: 100
+      maxfun: 150
+      ftol: 1.0e-09
+      gtol: 1.0e-06
+    cmaes:
+      _target_: tsopt.CMAES
+      sigma0: 0.25
+      popsize: null
+      maxiter: 150
+      tolfun: 1.0e-09
+      tolx: 1.0e-06
+      seed: 1
+      max_simulations: null
+analysis: null
+tracking:
+  _target_: tsopt.tracking.AbstractTracker
+resume: false
+checkpoint_every: 10
+experiment_name: pendulum_benchmark
+device: cpu
+threads: 1
+progress: true
+figures: false
+plot_points: 2001
