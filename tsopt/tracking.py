@@ -68,7 +68,10 @@ def _git_commit() -> dict:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
         if commit.returncode != 0:
             return {"commit": None, "dirty": None}
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+        # only the code and configs decide a result: a run writing into a tracked results folder
+        # (experiments/pendulum/run) must not mark its own provenance dirty
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                ":/tsopt", ":/conf", ":/pyproject.toml"], cwd=here,
                                capture_output=True, text=True, timeout=5)
         return {"commit": commit.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
     except (OSError, subprocess.SubprocessError):
