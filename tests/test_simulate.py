@@ -191,8 +191,10 @@ def test_differentiating_through_scipy_raises(short_pendulum, criterion, mode):
 def test_invalid_simulate_arguments_raise(short_pendulum, criterion):
     with pytest.raises(ValueError, match="sensitivity"):
         simulate(short_pendulum, criterion, sensitivity="reverse")
+    frozen = ElasticPendulum(t_end=2.0)
+    frozen.requires_grad_(False)  # wrt=[] means "what requires grad": here nothing does
     with pytest.raises(ValueError, match="wrt"):
-        simulate(short_pendulum, criterion, sensitivity="forward", wrt=[])
+        simulate(frozen, criterion, sensitivity="forward", wrt=[])
     with pytest.raises(ValueError, match="wrt"):
         simulate(short_pendulum, criterion, sensitivity="forward", wrt=["mass"])
     with pytest.raises(ValueError, match="t_eval"):

@@ -18,7 +18,7 @@ from tsopt.optim import (
 from tsopt.params import CONCEPTS, BoundedParameter, DesignSpace
 from tsopt.sensitivity import value_and_grad
 from tsopt.simulate import Solver, Trajectory, simulate
-from tsopt.systems import ElasticPendulum, TetheredSatelliteSystem, TSSEnergyCriterion, get_system
+from tsopt.systems import ElasticPendulum, TetheredSatelliteSystem, TSSEnergyCriterion, TunedMassDamper, get_system
 
 __version__ = "0.1.0"
 
@@ -26,6 +26,6 @@ __all__ = [
     "AbstractCriterion", "AbstractStandardFormSystem", "AbstractSystem", "BoundedParameter", "CMAES",
     "CONCEPTS", "DesignProblem", "DesignSpace", "ElasticPendulum", "LBFGSB", "OptimizationResult",
     "SLSQP", "Solver", "SquaredStateIntegral", "TSSEnergyCriterion", "TetheredSatelliteSystem",
-    "Trajectory", "WeightedSum", "get_optimizer",
+    "Trajectory", "TunedMassDamper", "WeightedSum", "get_optimizer",
     "gather", "get_system", "minimize_lockstep", "simulate", "value_and_grad", "write_gathered", "__version__",
 ]

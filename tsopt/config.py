@@ -48,6 +48,7 @@ class SystemConf:
     name: str = "pendulum"
     model: Any = None
     criterion: Any = None
+    report: Any = None  # a tsopt.report.StudyReport subclass (_target_); None: the generic report
 
 
 @dataclass
@@ -171,6 +172,8 @@ def register_configs() -> None:
     cs.store(group="tracking", name="mlflow_schema", node=MLflowConf)
     # tethered satellite system (issue 3); schemas defined below
     cs.store(group="system", name="tss_schema", node=TSSSystemConf(name="tss", model=TSSConf(), criterion=TSSEnergyConf()))
+    # tuned mass damper; schemas defined below
+    cs.store(group="system", name="tmd_schema", node=SystemConf(name="tmd", model=TMDConf(), criterion=SquaredStateConf(state="x1")))
 
 
 @dataclass
@@ -221,3 +224,30 @@ class TSSSystemConf(SystemConf):
     """The tss system group: ``system.n`` is the particle count (20 optimization, 50 validation)."""
 
     n: int = 20
+
+
+@dataclass
+class DerivedParamConf:
+    """A design parameter whose ``null`` entries take the model's derived default."""
+
+    value: Optional[float] = None
+    lower: Optional[float] = None
+    upper: Optional[float] = None
+
+
+@dataclass
+class TMDConf:
+    """Tuned mass damper with velocity feedback (tsopt.systems.tmd.TunedMassDamper).
+
+    ``null`` nominal values and bounds are relative to the mass ratio (tsopt.systems.tmd.RELATIVE),
+    so ``system.model.mass_ratio=0.1`` moves them with it.
+    """
+
+    _target_: str = "tsopt.TunedMassDamper"
+    mass_ratio: float = 0.05  # m2 / m1
+    m1: float = 1.0  # kg
+    k1: float = 1.0  # N/m
+    k_a: DerivedParamConf = field(default_factory=DerivedParamConf)  # N/m
+    c_a: DerivedParamConf = field(default_factory=DerivedParamConf)  # N s/m
+    g: DerivedParamConf = field(default_factory=DerivedParamConf)  # N s/m
+    t_end: float = 300.0  # s

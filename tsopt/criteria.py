@@ -44,6 +44,10 @@ class AbstractCriterion(nn.Module, abc.ABC):
         """``psi`` ``(B,)``."""
         return self.combine(self.terminal(t_end, x_end, p), integrals)
 
+    def describe(self) -> str:
+        """The criterion as a formula, for reports. Default: the class name."""
+        return type(self).__name__
+
 
 class SquaredStateIntegral(AbstractCriterion):
     """``psi = weight * int x_s^2 dt`` for one named state, e.g. eq. (43) with ``state="theta"``.
@@ -63,6 +67,9 @@ class SquaredStateIntegral(AbstractCriterion):
 
     def bind(self, system: AbstractSystem) -> None:
         self.index = system.state_index(self.state)
+
+    def describe(self) -> str:
+        return f"{'' if self.weight == 1.0 else f'{self.weight:g} * '}int_0^T {self.state}^2 dt"
 
     def integrand(self, t, x, xdot, p):
         s = x[..., self.index : self.index + 1]
@@ -101,6 +108,9 @@ class WeightedSum(AbstractCriterion):
             out.append(c(t_end, x_end, integrals[..., i : i + n], p))
             i += n
         return out
+
+    def describe(self) -> str:
+        return " + ".join(f"{w:g} ({c.describe()})" for w, c in zip(self.weights, self.members))
 
     def forward(self, t_end, x_end, integrals, p):
         parts = self.components(t_end, x_end, integrals, p)

@@ -24,8 +24,20 @@ CONCEPTS: dict[str, tuple[str, ...]] = {
 }
 
 
-class BoundedParameter(nn.Module):
-    """A design variable: a physical value with bounds, a unit and a group tag.
+def _rebuild_bounded(data, requires_grad, nominal, bounds, unit, group, name):
+    p = BoundedParameter(nominal, bounds[0], bounds[1], unit=unit, group=group, name=name)
+    with torch.no_grad():
+        p.data = data
+    return p.requires_grad_(requires_grad)
+
+
+class BoundedParameter(nn.Parameter):
+    """A design variable: an ``nn.Parameter`` holding the physical value, with bounds, a unit
+    and a group tag.
+
+    It is the leaf of the gradient: ``simulate(model, ...).psi.sum().backward()`` leaves
+    d psi / d value in ``model.<name>.grad``, and ``torch.optim`` optimizers take it like any
+    parameter (:meth:`DesignSpace.clamp_` keeps it inside its bounds after a step).
 
     Args:
         value: nominal physical value (the start of an optimization).
@@ -33,23 +45,27 @@ class BoundedParameter(nn.Module):
         upper: upper bound, same unit as ``value``.
         unit: SI unit, for tables and plots (e.g. ``"N/m"``).
         group: ``"structural"`` or ``"control"``; selects the concept that frees it.
-        name: display name; the owning module's attribute path is used when empty.
+        name: display name (attribute ``label``: tensors reserve ``name``); the owning
+            module's attribute path is used when empty.
+
+    Attributes:
+        lower, upper, nominal: 0-d float64 tensors on the parameter's device.
+        value: the parameter itself (kept for readability: ``p.value`` is the physical value).
 
     Raises:
         ValueError: if ``lower >= upper``, the value lies outside the bounds, or the group is
             unknown. The message names the parameter.
     """
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         value: float,
         lower: float,
         upper: float,
         unit: str = "",
         group: str = "structural",
         name: str = "",
-    ) -> None:
-        super().__init__()
+    ) -> BoundedParameter:
         label = name or "<unnamed>"
         for what, v in (("value", value), ("lower", lower), ("upper", upper)):
             if not math.isfinite(float(v)):
@@ -67,30 +83,62 @@ class BoundedParameter(nn.Module):
             raise ValueError(
                 f"design parameter '{label}': group '{group}' is unknown; allowed: {list(GROUPS)}"
             )
-        dtype = torch.float64  # physics is float64 whatever the default dtype
-        self.value = nn.Parameter(torch.tensor(float(value), dtype=dtype))
-        self.register_buffer("lower", torch.tensor(float(lower), dtype=dtype))
-        self.register_buffer("upper", torch.tensor(float(upper), dtype=dtype))
-        self.register_buffer("nominal", torch.tensor(float(value), dtype=dtype))
-        self.unit = unit
-        self.group = group
-        self.name = name
+        # physics is float64 whatever the default dtype
+        self = super().__new__(cls, torch.tensor(float(value), dtype=torch.float64), requires_grad=True)
+        # bounds are constants of the design space, kept as floats and materialized on the
+        # parameter's device on access, so that module.to(device) needs no extra buffers
+        self._bounds = (float(lower), float(upper))
+        self._nominal = float(value)
+        self.unit, self.group, self.label = unit, group, name
+        return self
 
-    def extra_repr(self) -> str:
+    def __init__(self, *args, **kwargs) -> None:  # everything happens in __new__
+        pass
+
+    def _constant(self, v: float) -> torch.Tensor:
+        return torch.tensor(v, dtype=torch.float64, device=self.device)
+
+    @property
+    def lower(self) -> torch.Tensor:
+        return self._constant(self._bounds[0])
+
+    @property
+    def upper(self) -> torch.Tensor:
+        return self._constant(self._bounds[1])
+
+    @property
+    def nominal(self) -> torch.Tensor:
+        return self._constant(self._nominal)
+
+    @property
+    def value(self) -> BoundedParameter:
+        return self
+
+    def __deepcopy__(self, memo):
+        new = _rebuild_bounded(self.data.clone(memory_format=torch.preserve_format), self.requires_grad,
+                               self._nominal, self._bounds, self.unit, self.group, self.label)
+        memo[id(self)] = new
+        return new
+
+    def __reduce_ex__(self, protocol):
+        return (_rebuild_bounded, (self.data, self.requires_grad, self._nominal, self._bounds, self.unit,
+                                   self.group, self.label))
+
+    def __repr__(self) -> str:
         return (
-            f"value={self.value.item():g}, bounds=[{self.lower.item():g}, {self.upper.item():g}], "
-            f"unit='{self.unit}', group='{self.group}'"
+            f"BoundedParameter(value={self.item():g}, bounds=[{self._bounds[0]:g}, {self._bounds[1]:g}], "
+            f"unit='{self.unit}', group='{self.group}')"
         )
 
 
 def design_parameters(module: nn.Module) -> dict[str, BoundedParameter]:
     """All design parameters of ``module``, keyed by their attribute path (e.g. ``"c"``)."""
     out = {}
-    for path, sub in module.named_modules():
-        if isinstance(sub, BoundedParameter):
-            if not sub.name:
-                sub.name = path
-            out[path] = sub
+    for path, prm in module.named_parameters():
+        if isinstance(prm, BoundedParameter):
+            if not prm.label:
+                prm.label = path
+            out[path] = prm
     return out
 
 
@@ -102,7 +150,7 @@ def parameter_values(
     Overrides may carry a leading batch dimension ``(B,)``; the others are 0-d tensors that
     broadcast against it.
     """
-    values = {path: p.value for path, p in design_parameters(module).items()}
+    values = dict(design_parameters(module))
     if overrides:
         unknown = set(overrides) - set(values)
         if unknown:
@@ -144,10 +192,10 @@ class DesignSpace:
             )
         for p in self.frozen.values():
             with torch.no_grad():
-                p.value.copy_(p.nominal)
-            p.value.requires_grad_(False)
+                p.copy_(p.nominal)
+            p.requires_grad_(False)
         for p in self.free.values():
-            p.value.requires_grad_(True)
+            p.requires_grad_(True)
 
     @classmethod
     def for_concept(cls, module: nn.Module, concept: str) -> DesignSpace:
@@ -224,7 +272,21 @@ class DesignSpace:
         """Write one scaled design into the module's ``nn.Parameter`` s."""
         with torch.no_grad():
             for k, v in self.from_unit(np.asarray(u, dtype=float)).items():
-                self.free[k].value.copy_(v)
+                self.free[k].copy_(v)
+
+    def parameters(self) -> list[BoundedParameter]:
+        """The free parameters, e.g. for ``torch.optim.Adam(space.parameters())``."""
+        return list(self.free.values())
+
+    def clamp_(self) -> None:
+        """Project the free parameters back into their bounds (after a ``torch.optim`` step)."""
+        with torch.no_grad():
+            for p in self.free.values():
+                p.clamp_(p._bounds[0], p._bounds[1])
+
+    def unit_values(self) -> np.ndarray:
+        """The module's current values of the free parameters in scaled coordinates."""
+        return self.to_unit({k: p.detach() for k, p in self.free.items()})
 
     def __repr__(self) -> str:
         return f"DesignSpace(groups={list(self.groups)}, free={self.names}, frozen={list(self.frozen)})"

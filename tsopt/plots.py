@@ -86,3 +86,34 @@ def plot_convergence(runs: Sequence[Mapping], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def plot_states(t: np.ndarray, x: np.ndarray, labels: Sequence[str], state_names: Sequence[str], path: Path,
+                title: str = "") -> None:
+    """Every state against time, one panel per state, one line per design.
+
+    ``x``: ``(T, D, n)`` for ``D`` designs labelled ``labels`` (the first drawn thin grey as the
+    original); ``state_names``: ``n`` names.
+    """
+    n = len(state_names)
+    cols = min(n, 2)
+    rows = -(-n // cols)
+    fig, ax = plt.subplots(rows, cols, figsize=(6.5 * cols, 2.6 * rows), sharex=True, squeeze=False)
+    for i, name in enumerate(state_names):
+        a = ax[i // cols, i % cols]
+        for j, label in enumerate(labels):
+            dashed = j > 1 and np.allclose(x[:, j, i], x[:, j - 1, i], rtol=1e-6, atol=1e-9)
+            a.plot(t, x[:, j, i], color=_color(label) if j else COLORS["original"], lw=0.8 if j == 0 else 1.1,
+                   ls="--" if dashed else "-", label=label)
+        a.set_ylabel(name)
+        a.grid(alpha=0.3)
+    for a in ax[-1]:
+        a.set_xlabel("t (s)")
+    for k in range(n, rows * cols):
+        ax[k // cols, k % cols].set_visible(False)
+    ax[0, 0].legend(fontsize=7, loc="upper right")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)

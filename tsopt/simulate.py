@@ -253,7 +253,13 @@ def simulate(
         t_eval: output times (s), increasing, from 0 to ``t_end``; default ``[0, t_end]``.
         solver: integrator settings (default :class:`Solver()`).
         sensitivity: ``None``, ``"backprop"``, ``"adjoint"`` or ``"forward"`` (module docstring).
-        wrt: parameter names for ``sensitivity="forward"``.
+        wrt: parameter names for ``sensitivity="forward"``; default: those whose values
+            require grad (the free parameters of a :class:`~tsopt.params.DesignSpace`).
+
+    With ``sensitivity`` set, ``psi`` is connected to the design parameters that require grad
+    (the module's own :class:`~tsopt.params.BoundedParameter` s, or overrides), whatever the
+    method: ``simulate(model, criterion, sensitivity="forward").psi.sum().backward()`` leaves
+    d psi / d c in ``model.c.grad``.
 
     Returns:
         A :class:`Trajectory`. A failed design (non-finite state, state outside the model's
@@ -285,7 +291,8 @@ def simulate(
     dpsi = dx = None
 
     if sensitivity == "forward":
-        wrt = list(wrt)
+        # default: every parameter that asks for a gradient (the module's free ones, or overrides)
+        wrt = list(wrt) or [k for k, v in values.items() if v.requires_grad]
         unknown = set(wrt) - set(values)
         if not wrt or unknown:
             raise ValueError(f"wrt={wrt}: give design parameter names from {sorted(values)}")
@@ -348,6 +355,13 @@ def simulate(
         psi = torch.where(failed, nan, psi)
         if dpsi is not None:
             dpsi = {k: torch.where(failed, nan.detach(), v) for k, v in dpsi.items()}
+    if dpsi is not None and any(values[k].requires_grad for k in dpsi):
+        # Attach the forward sensitivities to the autograd graph of the parameters they belong
+        # to: the value is psi, d psi_b / d v = dpsi_b. So psi.backward() fills model.c.grad
+        # (or an override's .grad) as backprop and the adjoint do.
+        psi = psi.detach() + sum(
+            (values[k] - values[k].detach()) * torch.where(failed, 0.0, g) for k, g in dpsi.items() if values[k].requires_grad
+        )
     reasons = [r if bool(fl) else "" for r, fl in zip(reasons, failed.tolist())]
     return Trajectory(
         t=t, x=x, integrals=q, psi=psi, failed=failed, reasons=reasons, params=p_out,

@@ -1,4 +1,4 @@
-"""Studies driven by a composed config: single optimization runs and the pendulum benchmark.
+"""Studies driven by a composed config: single optimization runs and benchmarks (concepts x optimizers).
 
 ``run(cfg)`` is a plain function: the Hydra entry point calls it, and so do tests and scripts.
 """
@@ -18,13 +18,12 @@ from omegaconf import DictConfig, OmegaConf
 
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.optim import CMAES, DesignProblem, OptimizationResult, minimize_lockstep
+from tsopt.optim import DesignProblem, OptimizationResult, minimize_lockstep
 from tsopt.optim.problem import merge_params
 from tsopt.params import GROUPS, DesignSpace, design_parameters
-from tsopt.plots import plot_convergence, plot_pendulum, plot_pendulum_designs
+from tsopt.report import StudyReport, best_per_concept
 from tsopt.sensitivity import METHODS
 from tsopt.simulate import Solver, simulate
-from tsopt.systems.pendulum import TABLE4
 from tsopt.tracking import AbstractTracker, HistoryCSV, provenance, write_atomic, write_json
 
 log = logging.getLogger("tsopt")
@@ -118,7 +117,7 @@ def _run_all(cfg, system, criterion, solver, jobs, lockstep: bool, callbacks, ck
             continue
         pr.callbacks = list(callbacks)
         tracker.start_run(concept, name, pr.space.physical(pr.space.start()))
-        if isinstance(opt, CMAES):
+        if opt.lockstep:
             cma_runs.append((i, label, opt.begin(pr)))
             continue
         log.info("== %s optimization with %s", concept, name)
@@ -163,73 +162,34 @@ def _separate_optima_combined(system, criterion, runs: Sequence[Mapping], tight:
     """The paper's question of section 4.3: do the separate optima, applied together, reach the
     global one? The best structural run's structural parameters with the best controller run's
     control parameters, evaluated at tight tolerance; None unless all three concepts ran."""
-    best: dict[str, Mapping] = {}
-    for r in runs:
-        psi = r["psi_tight"] if r.get("psi_tight") is not None else r["psi"]
-        if r["concept"] in ("controller", "structural", "global") and (
-            r["concept"] not in best or psi < best[r["concept"]]["_psi"]
-        ):
-            best[r["concept"]] = {**r, "_psi": psi}
+    best = {c: r for c, r in best_per_concept(runs).items() if c in ("controller", "structural", "global")}
     if len(best) < 3:
         return None
     groups = {name: p.group for name, p in design_parameters(system).items()}
     params = {name: best["controller" if g == "control" else "structural"]["params"][name] for name, g in groups.items()}
     tr = simulate(system, criterion, {k: torch.tensor([v], dtype=torch.float64) for k, v in params.items()}, solver=tight)
     failed = bool(tr.failed[0])
+    psi_global = best["global"]["psi_tight"] if best["global"].get("psi_tight") is not None else best["global"]["psi"]
     return {"params": params, "psi": None if failed else float(tr.psi[0]), "failed": failed,
-            "failure_reason": tr.reasons[0] if failed else "", "psi_global": best["global"]["_psi"],
+            "failure_reason": tr.reasons[0] if failed else "", "psi_global": psi_global,
             "from": {c: best[c]["optimizer"] for c in ("controller", "structural", "global")}}
 
 
-def _markdown(experiment: str, runs: Sequence[Mapping], paper: Sequence[Mapping] | None,
-              combined: Mapping | None = None) -> str:
-    def tight(r, key):
-        return r[f"{key}_tight"] if r.get(f"{key}_tight") is not None else r[key]
-
-    paper_by = {r["concept"]: r for r in paper or []}
-    best: dict[str, Mapping] = {}
-    for r in runs:
-        if r["concept"] not in best or tight(r, "psi") < tight(best[r["concept"]], "psi"):
-            best[r["concept"]] = r
-    lines = [f"# {experiment}", "", "psi = int_0^T theta^2 dt (rad^2 s), re-evaluated at tight tolerance (psi_tight).", ""]
-    head = "| concept | optimizer | c (N/m) | d (N s/m) | k | psi | psi start |"
-    rule = "|---|---|---|---|---|---|---|"
-    if paper_by:
-        head += " paper's design (c, d, k) | psi of the paper's design here |"
-        rule += "---|---|"
-    lines += [head + " simulations | gradients | failed | wall (s) | stop | note |", rule + "---|---|---|---|---|---|"]
-    for r in runs:
-        p = r["params"]
-        psi = tight(r, "psi")
-        cells = [r["concept"], r["optimizer"]] + [f"{p.get(k, float('nan')):.4g}" for k in ("c", "d", "k")]
-        cells += [f"{psi:.6g}", f"{tight(r, 'psi_initial'):.6g}"]
-        if paper_by:
-            ref = paper_by.get(r["concept"])
-            cells += [", ".join(f"{ref['params'][k]:g}" for k in ("c", "d", "k")), f"{ref['psi']:.6g}"] if ref else ["", ""]
-        b = best[r["concept"]]
-        note = ""
-        if psi > tight(b, "psi") * (1 + 1e-6):
-            note = f"local minimum: {psi / tight(b, 'psi') - 1:.0%} above the best of this concept ({b['optimizer']})"
-        cells += [str(r["n_simulations"]), str(r["n_gradients"]), str(r["n_failed"]), f"{r['wall_s']:.1f}", r["stop_reason"], note]
-        lines.append("| " + " | ".join(cells) + " |")
-    if paper:
-        lines += ["", "Paper, Table 4 (parameters as printed; psi of those parameters evaluated in this model):", ""]
-        lines += ["| concept | c (N/m) | d (N s/m) | k | psi in this model |", "|---|---|---|---|---|"]
-        for r in paper:
-            p = r["params"]
-            lines.append(f"| {r['concept']} | {p['c']:g} | {p['d']:g} | {p['k']:g} | {r['psi']:.6g} |")
-    if combined:
-        design = ", ".join(f"{k} = {v:.4g}" for k, v in combined["params"].items())
-        lines += ["", f"The separate optima applied together ({design}; structural from {combined['from']['structural']}, "
-                  f"control from {combined['from']['controller']}): "
-                  + (f"the simulation fails ({combined['failure_reason']})" if combined["failed"] else f"psi = {combined['psi']:.6g}")
-                  + ", against the global "
-                  f"optimum's {combined['psi_global']:.6g} ({combined['from']['global']})."]
-    return "\n".join(lines) + "\n"
+def _reference_psi(system, criterion, report: StudyReport, runs: Sequence[Mapping], tight: Solver) -> list[dict] | None:
+    """The report's reference designs of the concepts that ran, with their psi in this model."""
+    designs = report.reference_designs()
+    concepts = [c for c in dict.fromkeys(r["concept"] for r in runs) if c in designs]
+    if not concepts:
+        return None
+    names = list(design_parameters(system))
+    params = {k: torch.tensor([designs[c][k] for c in concepts], dtype=torch.float64) for k in names}
+    tr = simulate(system, criterion, params, solver=tight)
+    return [{"concept": c, "params": designs[c], "psi": float(v)} for c, v in zip(concepts, tr.psi)]
 
 
-def _figures(out: Path, system, criterion, solver, runs: Sequence[Mapping], n_points: int) -> None:
-    """Trajectories of the original and every optimized design (one batched solve), convergence."""
+def _figures(out: Path, report: StudyReport, system, criterion, solver, runs: Sequence[Mapping], n_points: int) -> None:
+    """Trajectories of the original and every optimized design (one batched solve), then the
+    report's figures of them."""
     nominal = {k: p.nominal.item() for k, p in design_parameters(system).items()}
     names = list(nominal)
     designs = [nominal] + [r["params"] for r in runs]
@@ -237,15 +197,10 @@ def _figures(out: Path, system, criterion, solver, runs: Sequence[Mapping], n_po
     t_eval = np.linspace(0.0, float(system.t_end), int(n_points))
     tr = simulate(system, criterion, params, t_eval=t_eval, solver=solver)
     x = tr.x.cpu().numpy()
+    labels = ["original"] + [f"{r['concept']}/{r['optimizer']}" for r in runs]
     np.savez_compressed(out / "trajectories.npz", t=t_eval, x=x, state_names=np.array(system.state_names),
-                        labels=np.array(["original"] + [f"{r['concept']}/{r['optimizer']}" for r in runs]))
-    if system.state_names[:2] == ("theta", "r"):
-        plot_pendulum(t_eval, x[:, 0], "Original design (cf. paper Figure 7)", out / "fig7_original.png")
-        curves: dict[str, dict[str, np.ndarray]] = {}
-        for i, r in enumerate(runs, start=1):
-            curves.setdefault(r["concept"], {"original": x[:, 0]})[f"{r['optimizer']} psi={r['psi']:.4g}"] = x[:, i]
-        plot_pendulum_designs(t_eval, curves, out / "fig8_optimized.png", "Optimized designs (cf. paper Figure 8)")
-    plot_convergence(runs, out / "convergence.png")
+                        labels=np.array(labels))
+    report.figures(out, system, t_eval, x, labels, runs)
 
 
 def _resume_dir(cfg) -> Path | None:
@@ -325,13 +280,8 @@ def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> di
     for r, a, b in zip(results, psi_opt, psi_start):
         r.psi_tight, r.psi_initial_tight = a, b
     runs = [r.to_dict() for r in results]
-    paper = None
-    if cfg.system.name == "pendulum":
-        concepts = [c for c in dict.fromkeys(r["concept"] for r in runs) if c in TABLE4]
-        if concepts:
-            params = {k: torch.tensor([TABLE4[c][k] for c in concepts], dtype=torch.float64) for k in ("c", "d", "k")}
-            tr = simulate(system, criterion, params, solver=tight)
-            paper = [{"concept": c, "params": TABLE4[c], "psi": float(v)} for c, v in zip(concepts, tr.psi)]
+    report: StudyReport = instantiate(cfg.system.report) if cfg.system.get("report") is not None else StudyReport()
+    reference = _reference_psi(system, criterion, report, runs, tight)
     combined = _separate_optima_combined(system, criterion, runs, tight)
     record = {
         "experiment": str(cfg.experiment_name),
@@ -343,13 +293,13 @@ def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> di
         "n_failed": sum(r["n_failed"] for r in runs),
         "runs": runs,
     }
-    if paper is not None:
-        record["paper_table4"] = paper
+    if reference is not None:
+        record[report.reference_key] = reference
     if combined is not None:
         record["separate_optima_combined"] = combined
     if cfg.figures:
-        _figures(out, system, criterion, solver, runs, int(cfg.plot_points))
-    write_atomic(out / "results.md", _markdown(record["experiment"], runs, paper, combined))
+        _figures(out, report, system, criterion, solver, runs, int(cfg.plot_points))
+    write_atomic(out / "results.md", report.markdown(record["experiment"], system, criterion, runs, reference, combined))
     write_json(out / "results.json", record)  # last: its presence means the run completed
     log.info("results written to %s", out)
     return record

@@ -19,3 +19,5 @@ model:
   r_min: 0.01       # m; shorter is a failed (collapsed) design
 criterion:
   state: theta      # psi = int_0^t_end theta^2 dt, eq. (43)
+report:
+  _target_: tsopt.systems.pendulum.report.PendulumReport   # Table 4 beside the results, Figures 7-8

@@ -36,13 +36,26 @@ def _feasible(x: np.ndarray, psi: float, problem: DesignProblem) -> bool:
 
 
 class AbstractOptimizer(abc.ABC):
-    """An optimizer: ``minimize(problem, x0=None) -> OptimizationResult``."""
+    """An optimizer: ``minimize(problem, x0=None, checkpoint=None, resume=None) -> OptimizationResult``.
+
+    ``lockstep`` optimizers (population methods) also speak ``begin(problem) -> run`` with
+    ask / tell / stop / result / state_dict / load_state_dict, so that a study can advance
+    several of them with one batched simulation per generation (:func:`minimize_lockstep`).
+    """
 
     name: str = ""
+    lockstep: bool = False
 
     @abc.abstractmethod
-    def minimize(self, problem: DesignProblem, x0: np.ndarray | None = None) -> OptimizationResult:
-        """Minimize psi from ``x0`` (scaled; default the nominal design)."""
+    def minimize(
+        self, problem: DesignProblem, x0: np.ndarray | None = None, checkpoint=None, resume: dict | None = None
+    ) -> OptimizationResult:
+        """Minimize psi from ``x0`` (scaled; default the nominal design).
+
+        Args:
+            checkpoint: ``fn(state)`` called with a picklable state as the run progresses.
+            resume: a state given to ``checkpoint`` earlier; the run continues from it.
+        """
 
     def _record(self, problem, x, psi, psi0, t0, stop, history, seed=None) -> OptimizationResult:
         x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
@@ -166,13 +179,16 @@ class CMAES(AbstractOptimizer):
         maxiter: generations. tolfun, tolx: pycma's stop tolerances.
         seed: random seed (>= 1); the same seed gives the same run.
         max_simulations: stop after this many simulations (``None``: no limit).
+        checkpoint_every: generations between ``checkpoint`` calls of :meth:`minimize`.
     """
 
     name = "cmaes"
+    lockstep = True
 
     def __init__(
         self, sigma0: float = 0.25, popsize: int | None = None, maxiter: int = 150,
         tolfun: float = 1e-9, tolx: float = 1e-6, seed: int = 1, max_simulations: int | None = None,
+        checkpoint_every: int = 10,
     ) -> None:
         if not 0 < float(sigma0) <= 1:
             raise ValueError(f"cmaes.sigma0={sigma0} must be in (0, 1] (scaled units)")
@@ -182,13 +198,18 @@ class CMAES(AbstractOptimizer):
         self.tolfun, self.tolx = float(tolfun), float(tolx)
         self.seed = _positive_int("cmaes", "seed", seed)
         self.max_simulations = max_simulations
+        self.checkpoint_every = _positive_int("cmaes", "checkpoint_every", checkpoint_every)
 
     def begin(self, problem: DesignProblem, x0: np.ndarray | None = None) -> CMAESRun:
         """Start a run (ask / tell / stop / result)."""
         return CMAESRun(self, problem, x0)
 
-    def minimize(self, problem, x0=None):
-        return minimize_lockstep([self.begin(problem, x0)])[0]
+    def minimize(self, problem, x0=None, checkpoint=None, resume=None):
+        run = self.begin(problem, x0)
+        if resume is not None:
+            run.load_state_dict(resume)
+        save = None if checkpoint is None else (lambda states: checkpoint(states[0]))
+        return minimize_lockstep([run], save, self.checkpoint_every, resumed=resume is not None)[0]
 
 
 class CMAESRun:

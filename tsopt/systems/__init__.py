@@ -6,9 +6,12 @@ from collections.abc import Callable
 
 from tsopt.dynamics.base import AbstractSystem
 from tsopt.systems.pendulum import ElasticPendulum
+from tsopt.systems.tmd import TunedMassDamper
 from tsopt.systems.tss import TetheredSatelliteSystem, TSSEnergyCriterion
 
-SYSTEMS: dict[str, Callable[..., AbstractSystem]] = {"pendulum": ElasticPendulum, "tss": TetheredSatelliteSystem}
+SYSTEMS: dict[str, Callable[..., AbstractSystem]] = {
+    "pendulum": ElasticPendulum, "tss": TetheredSatelliteSystem, "tmd": TunedMassDamper,
+}
 
 
 def register_system(name: str, factory: Callable[..., AbstractSystem]) -> None:
@@ -23,4 +26,7 @@ def get_system(name: str, **kwargs) -> AbstractSystem:
     return SYSTEMS[name](**kwargs)
 
 
-__all__ = ["ElasticPendulum", "TSSEnergyCriterion", "TetheredSatelliteSystem", "SYSTEMS", "get_system", "register_system"]
+__all__ = [
+    "ElasticPendulum", "TSSEnergyCriterion", "TetheredSatelliteSystem", "TunedMassDamper", "SYSTEMS", "get_system",
+    "register_system",
+]

@@ -1,0 +1,111 @@
+"""What an optimization study writes about its results: ``results.md`` and figures.
+
+:class:`StudyReport` is the generic report every system gets: a table with one column per
+design parameter (named and with units from the system's :class:`~tsopt.params.BoundedParameter`
+s), reference designs beside every row when a system has them (the paper's table for the
+pendulum), a note on rows that stopped in a local minimum, the separate optima applied
+together, and figures of the trajectories and the convergence. A system that the paper says
+more about subclasses it in its own package (``tsopt/systems/<name>/report.py``) and names the
+subclass in its config file (``system.report._target_``); the study runner never names a
+system.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from tsopt.params import design_parameters
+from tsopt.plots import plot_convergence, plot_states
+
+
+def _tight(r: Mapping, key: str) -> float:
+    return r[f"{key}_tight"] if r.get(f"{key}_tight") is not None else r[key]
+
+
+def best_per_concept(runs: Sequence[Mapping]) -> dict[str, Mapping]:
+    """The run with the lowest (tight) psi of each concept."""
+    best: dict[str, Mapping] = {}
+    for r in runs:
+        if r["concept"] not in best or _tight(r, "psi") < _tight(best[r["concept"]], "psi"):
+            best[r["concept"]] = r
+    return best
+
+
+class StudyReport:
+    """The generic report of an optimization study (see the module docstring).
+
+    Subclasses override :attr:`reference_label` and :meth:`reference_designs` to put published
+    designs beside the results, and :meth:`figures` to draw the system's own figures.
+    """
+
+    #: heading of the reference designs' table, e.g. ``"Paper, Table 4"``
+    reference_label: str = "Reference designs"
+    #: key of the reference designs (with their psi in this model) in ``results.json``
+    reference_key: str = "reference_designs"
+
+    def reference_designs(self) -> dict[str, dict[str, float]]:
+        """``{concept: {parameter: value}}`` of published designs (all parameters). Default: none."""
+        return {}
+
+    def markdown(
+        self, experiment: str, system, criterion, runs: Sequence[Mapping],
+        reference: Sequence[Mapping] | None = None, combined: Mapping | None = None,
+    ) -> str:
+        """``results.md``: the results table, the reference designs and the combined optima.
+
+        Args:
+            runs: result records (``OptimizationResult.to_dict()`` with ``psi_tight``).
+            reference: ``[{"concept", "params", "psi"}]``: reference designs with their psi
+                in this model.
+            combined: the separate optima applied together (see ``tsopt.study``).
+        """
+        names = list(design_parameters(system))
+        units = {k: p.unit for k, p in design_parameters(system).items()}
+        by_concept = {r["concept"]: r for r in reference or []}
+        best = best_per_concept(runs)
+        lines = [f"# {experiment}", "", f"psi = {criterion.describe()}, re-evaluated at tight tolerance (psi_tight).", ""]
+        cols = ["concept", "optimizer"] + [f"{k} ({units[k]})" if units[k] else k for k in names] + ["psi", "psi start"]
+        if by_concept:
+            cols += [f"{self.reference_label} design ({', '.join(names)})", "psi of that design here"]
+        cols += ["simulations", "gradients", "failed", "wall (s)", "stop", "note"]
+        lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+        for r in runs:
+            p = r["params"]
+            psi = _tight(r, "psi")
+            cells = [r["concept"], r["optimizer"]] + [f"{p.get(k, float('nan')):.4g}" for k in names]
+            cells += [f"{psi:.6g}", f"{_tight(r, 'psi_initial'):.6g}"]
+            if by_concept:
+                ref = by_concept.get(r["concept"])
+                cells += [", ".join(f"{ref['params'][k]:g}" for k in names), f"{ref['psi']:.6g}"] if ref else ["", ""]
+            b = best[r["concept"]]
+            note = ""
+            excess = psi / _tight(b, "psi") - 1
+            if excess > 1e-4:  # more than solver noise (psi and psi_tight agree to ~1e-8)
+                note = f"local minimum: {100 * excess:.2g} % above the best of this concept ({b['optimizer']})"
+            cells += [str(r["n_simulations"]), str(r["n_gradients"]), str(r["n_failed"]), f"{r['wall_s']:.1f}",
+                      r["stop_reason"], note]
+            lines.append("| " + " | ".join(cells) + " |")
+        if reference:
+            lines += ["", f"{self.reference_label} (parameters as printed; psi of those parameters evaluated in this model):", ""]
+            head = ["concept"] + [f"{k} ({units[k]})" if units[k] else k for k in names] + ["psi in this model"]
+            lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+            for r in reference:
+                lines.append("| " + " | ".join([r["concept"]] + [f"{r['params'][k]:g}" for k in names] + [f"{r['psi']:.6g}"]) + " |")
+        if combined:
+            design = ", ".join(f"{k} = {v:.4g}" for k, v in combined["params"].items())
+            outcome = (f"the simulation fails ({combined['failure_reason']})" if combined["failed"]
+                       else f"psi = {combined['psi']:.6g}")
+            lines += ["", f"The separate optima applied together ({design}; structural from {combined['from']['structural']}, "
+                      f"control from {combined['from']['controller']}): {outcome}, against the global "
+                      f"optimum's {combined['psi_global']:.6g} ({combined['from']['global']})."]
+        return "\n".join(lines) + "\n"
+
+    def figures(self, out: Path, system, t: np.ndarray, x: np.ndarray, labels: Sequence[str], runs: Sequence[Mapping]) -> None:
+        """Figures from the trajectories ``x`` ``(T, 1 + len(runs), n)`` of the original design
+        (column 0) and every run's optimum; the default draws every state and the convergence."""
+        plot_states(t, x, labels, system.state_names, out / "trajectories.png",
+                    f"{type(system).__name__}: original and optimized designs")
+        plot_convergence(runs, out / "convergence.png")
