@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib.util
+import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -34,3 +36,102 @@ def test_pendulum_landscape_tiny(tmp_path, capsys):
 def test_pendulum_landscape_rejects_a_too_small_grid(tmp_path):
     with pytest.raises(SystemExit):
         load("experiments/pendulum/landscape.py").main(["--n", "2", "--out", str(tmp_path)])
+
+
+def floats(text: str) -> list[float]:
+    """The numbers in ``text`` (ints, decimals, exponents; ``nan``/``inf`` included)."""
+    return [float(t) for t in re.findall(r"[-+]?(?:\d+\.?\d*(?:e[-+]?\d+)?|nan|inf)", text)]
+
+
+def test_adjoint_probe_tiny(capsys):
+    load("experiments/benchmarks/adjoint_probe.py").main(["--t-end", "0.5"])
+    out = capsys.readouterr().out
+    assert out.startswith("t_end=0.5 s, nominal design") and "grad err" in out
+    rows = ("backprop", "adjoint, adjoint_grid=201 (tsopt default)", "adjoint, adjoint_grid=201, step_t on the grid",
+            "adjoint, adjoint_grid=21", "adjoint, adjoint_grid=2")
+    lines = {line[:48].strip(): line[48:] for line in out.splitlines()}
+    for name in rows:
+        (err,) = floats(lines[name])
+        # dopri8 at rtol 1e-8 vs the rtol 1e-12 reference: a wrong gradient would be off by O(1)
+        assert np.isfinite(err) and err < 1e-3, (name, err)
+
+
+def test_pendulum_accuracy_tiny(capsys):
+    mod = load("experiments/benchmarks/pendulum_accuracy.py")
+    mod.main(["--t-end", "0.5", "--repeats", "1"])
+    out = capsys.readouterr().out
+    assert out.startswith("elastic pendulum, t_end=0.5 s")
+    assert "== reference: scipy DOP853 rtol=1e-12 atol=1e-14 ==" in out
+    cands = list(mod.candidates())
+    for design in mod.DESIGNS:
+        section = out.split(f"== {design}: errors relative to the reference")[1].split("\n\n")[0]
+        rows = {line[:32].strip(): floats(line[32:]) for line in section.splitlines()[3:]}
+        assert list(rows) == cands, design
+        for cname, nums in rows.items():
+            psi_v, psi_f, grad, grad_n, nfev_v, nfev_f = nums[:6]
+            assert all(np.isfinite(nums)), (design, cname, nums)
+            assert max(psi_v, psi_f, grad_n) < 1e-3 and nfev_v > 0 and nfev_f > 0, (design, cname, nums)
+        assert len(next(iter(rows.values()))) == (8 if design == next(iter(mod.DESIGNS)) else 6)
+    assert "cheapest (wall time, values + fwd) at least as accurate as the yardstick: " in out
+    assert "tsopt.simulate.Solver() default is" in out and "\nend: load average" in out
+
+
+def test_pendulum_speed_tiny(capsys):
+    load("experiments/benchmarks/pendulum_speed.py").main(["--t-end", "0.5", "--repeats", "1", "--micro-calls", "50"])
+    out = capsys.readouterr().out
+    assert out.startswith("elastic pendulum, t_end=0.5 s")
+    for head in ("(a) one forward simulation (values only)", "what limits (a):", "(b) value and gradient w.r.t.",
+                 "(c) 64 random designs", "\nend: load average"):
+        assert head in out, head
+    check = re.search(r"check: psi tsopt default (\S+) vs reference (\S+) \(rel\. diff\. (\S+)\)", out)
+    assert check and float(check[3]) < 1e-6, check
+    b = out.split("(b) value and gradient")[1].split("\n\n")[0].splitlines()[2:-1]
+    assert [line[:50].strip() for line in b] == [
+        "forward (scipy DOP853, default)", "fd (scipy DOP853, default, 7 designs in 1 solve)",
+        "forward (torchdiffeq dopri8)", "backprop (torchdiffeq dopri8)", "adjoint (torchdiffeq dopri8)"]
+    for line in b:
+        reps, median, ratio, _target, psi_err, grad_err = floats(line[50:])
+        assert reps == 1 and median > 0 and ratio > 0 and psi_err < 1e-5 and grad_err < 1e-3, line
+    assert "failed designs in the batch: 0;" in out
+    acc = re.search(r"over the 16 looped designs (\S+) \(values\), (\S+) \(forward solve\)", out)
+    assert acc and float(acc[1]) < 1e-5 and float(acc[2]) < 1e-5, acc
+
+
+def test_tss_speed_tiny(capsys):
+    load("experiments/benchmarks/tss_speed.py").main(
+        ["--ns", "3", "4", "--horizon", "10", "--repeats", "3", "--methods", "--deorbit-n", "3", "--deorbit-t-end", "5"])
+    out = capsys.readouterr().out
+    assert out.startswith("tolerances rtol=1e-08 atol=1e-06; stationkeeping eq. (26)")
+    assert re.search(r"n=   3  rhs: tsopt/numpy +\d+ us  tsopt/torch +\d+ us  plain numpy +\d+ us", out)
+    assert "rhs growth n=3->4:" in out
+    orbit = re.findall(r"n= +(\d+) +10 s: tsopt .* nfev +(\d+) .* payload diff (\S+) m", out)
+    assert [n for n, _, _ in orbit] == ["3", "4"], out
+    for _, nfev, diff in orbit:  # tsopt's simulate and the plain reference integrate the same model
+        assert int(nfev) > 0 and float(diff) < 1e-6, (nfev, diff)
+    assert "\ndeorbit case, n = 3, 5 s (one evaluation of an optimization):" in out
+    offsets = [float(m) for m in re.findall(r"payload offset vs first (\S+) m", out)]
+    assert len(offsets) == 6 and offsets[0] == 0.0 and max(offsets) < 1e-3, offsets
+    assert len(re.findall(r"scipy DOP853, batch of +(?:1|16) designs in one solve", out)) == 2
+
+
+def test_tss_table1_tiny(tmp_path, capsys):
+    committed = ROOT / "experiments/tss/table1.json"
+
+    def stamp():  # a rewrite with the same numbers changes the mtime only
+        return (committed.stat().st_mtime_ns, committed.read_bytes()) if committed.exists() else None
+
+    before = stamp()
+    load("experiments/tss/table1.py").main(["--out", str(tmp_path / "t1")])
+    assert stamp() == before, "the committed table1.json was rewritten"
+    data = json.loads((tmp_path / "t1" / "table1.json").read_text())
+    assert set(data) == {"linearization", "analytic", "fft", "paper", "modi"}
+    assert set(data["linearization"]) == {"10", "20", "50"}
+    from tsopt.tss_linear import MODE_KEYS
+
+    for n, row in data["linearization"].items():
+        assert all(np.isfinite(row[k]) and row[k] > 0 for k in MODE_KEYS), n
+        # in-plane libration sqrt(3) times the orbital rate (Table 1), within 2 % for the beaded tether
+        assert abs(row["libration_in_plane"] / 3**0.5 - 1) < 0.02, (n, row["libration_in_plane"])
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("| mode | Modi et al. | paper | analytic | lin. n=10 | lin. n=20 | lin. n=50 |")
+    assert [line.split(" | ")[0] for line in out[2:]] == [f"| {k}" for k in MODE_KEYS]

@@ -8,9 +8,12 @@ the grid points (torchdiffeq ``step_t``) to rule out the 4th-order dense-output 
 and backprop at the same tolerance. Public API only.
 
     PYTHONPATH=. python experiments/benchmarks/adjoint_probe.py     # ~1-2 min (no timings)
+    PYTHONPATH=. python experiments/benchmarks/adjoint_probe.py [--t-end 10]   # shorter horizon: smoke run
 """
 
 from __future__ import annotations
+
+import argparse
 
 import numpy as np
 import torch
@@ -22,9 +25,12 @@ from tsopt.simulate import Solver, simulate
 from tsopt.systems.pendulum import ElasticPendulum
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--t-end", type=float, default=10.0, help="horizon in s (default 10; shorter = smoke run)")
+    args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    t_end = 10.0
+    t_end = args.t_end
     system = ElasticPendulum(t_end=t_end)
     criterion = SquaredStateIntegral("theta")
     space = DesignSpace.for_concept(system, "global")

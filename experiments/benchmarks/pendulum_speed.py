@@ -16,6 +16,12 @@ and what limits (a): the RHS time per evaluation, measured inside the solves, ti
 
     PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py           # ~2-3.5 min here, t_end=100 s
     PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py --quick   # t_end=10 s smoke run
+    PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py [--quick] [--dopri8-rtol 1e-8] [--t-end T]
+        [--repeats N] [--micro-calls N]
+``--t-end`` overrides the horizon (default 100 s, 10 s with ``--quick``), ``--repeats`` sets every timed
+row's repeat count (default 7/3/2 for fast/mid/slow rows, 3/3/1 with ``--quick``), ``--micro-calls``
+the calls per loop of the isolated-piece timings (default 20000, 2000 with ``--quick``); small values
+make a smoke run.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import importlib
+import inspect
 import math
 import os
 import statistics
@@ -172,8 +179,10 @@ def provenance(start: dict | None = None) -> tuple[str, dict]:
     says whether the files changed on disk during the run.
     """
     root = os.path.dirname(importlib.import_module("tsopt").__file__)
+    # the file that defines ElasticPendulum (systems/pendulum.py, or wherever the model moved)
+    model = os.path.relpath(inspect.getsourcefile(ElasticPendulum), root)
     h = {f: hashlib.sha1(open(os.path.join(root, f), "rb").read()).hexdigest()[:10]
-         for f in ("simulate.py", "sensitivity.py", os.path.join("systems", "pendulum.py"))}
+         for f in ("simulate.py", "sensitivity.py", model)}
     text = f"load average {os.getloadavg()[0]:.2f} (2 cores); tsopt sources sha1 {h}"
     if start is not None:
         changed = [f for f in h if h[f] != start[f]]
@@ -181,16 +190,23 @@ def provenance(start: dict | None = None) -> tuple[str, dict]:
     return text, h
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="t_end=10 s and fewer repeats (smoke run)")
     ap.add_argument("--dopri8-rtol", type=float, default=DOPRI8_RTOL, help="dopri8 rtol (atol = rtol/100)")
-    args = ap.parse_args()
+    ap.add_argument("--t-end", type=float, default=None, help="horizon in s (default 100; 10 with --quick)")
+    ap.add_argument("--repeats", type=int, default=None,
+                    help="repeats of every timed row (default 7/3/2 for fast/mid/slow rows; 3/3/1 with --quick)")
+    ap.add_argument("--micro-calls", type=int, default=None,
+                    help="calls per loop of the isolated-piece timings (default 20000; 2000 with --quick)")
+    args = ap.parse_args(argv)
     torch.set_num_threads(1)  # tiny tensors: intra-op threads only add overhead
     quick = args.quick
-    t_end = 10.0 if quick else 100.0
+    t_end = args.t_end if args.t_end is not None else (10.0 if quick else 100.0)
     # repeats per row: fast = ~1 s rows, mid = torchdiffeq / batched rows, slow = backprop, adjoint
     R = dict(fast=3, mid=3, slow=1) if quick else dict(fast=7, mid=3, slow=2)
+    if args.repeats is not None:
+        R = dict.fromkeys(R, args.repeats)
     system = ElasticPendulum(t_end=t_end)
     criterion = SquaredStateIntegral("theta")
     dopri8 = Solver("torchdiffeq", "dopri8", args.dopri8_rtol, args.dopri8_rtol / 100)
@@ -255,7 +271,7 @@ def main() -> None:
     x1 = y0[None, :4].copy()
     f1 = system.rhs(0.0, x1, p_np)
     out1 = np.concatenate([f1, criterion.integrand(0.0, x1, f1, p_np)], axis=-1)
-    n_micro = 2000 if quick else 20000
+    n_micro = args.micro_calls or (2000 if quick else 20000)
     t_sys_rhs = micro(lambda: system.rhs(0.0, x1, p_np), n_micro)
     t_integrand = micro(lambda: criterion.integrand(0.0, x1, f1, p_np), n_micro)
     t_valid_where = micro(lambda: np.where(system.valid(x1, p_np)[..., None], out1, 0.0), n_micro)

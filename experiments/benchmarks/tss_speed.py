@@ -15,8 +15,10 @@ Prints, for n = 10, 20, 50, 100 particles (stationkeeping case, eq. 26):
 
 Usage:
     PYTHONPATH=. python experiments/benchmarks/tss_speed.py [--ns 10 20 50 100] [--horizon 5554]
-        [--methods] [--rtol 1e-8 --atol 1e-6]
+        [--methods] [--rtol 1e-8 --atol 1e-6] [--repeats 300] [--deorbit-n 20] [--deorbit-t-end 800]
 ``--horizon`` below one orbit (5554 s) shortens the runs on slow machines; times scale linearly.
+``--repeats`` is the number of right-hand-side calls per timing (the torch one makes a third of them);
+``--deorbit-n`` and ``--deorbit-t-end`` shrink the deorbit case of ``--methods`` (smoke runs).
 """
 
 from __future__ import annotations
@@ -33,7 +35,6 @@ from tsopt.dynamics.gravity import MU_EARTH
 from tsopt.simulate import Solver, simulate
 from tsopt.systems.tss import TetheredSatelliteSystem
 from tsopt.tss_linear import linearize
-from tsopt.tss_study import _NoCriterion
 
 SK = dict(L_T=100e3, rho_T=5.76e-3, M_P=500.0, I_P=(47.0, 38.0, 38.0), EA=2.8e5, D=2500.0, longitudinal_m=50.0)
 DEORBIT = dict(L_T=20e3, rho_T=0.3e-3, M_P=170.0, I_P=(17.0, 14.0, 14.0), EA=31548.6, D=2500.0, in_plane_deg=40.0,
@@ -134,7 +135,7 @@ def rhs_costs(ns, reps=300):
         t_np = _time(lambda: s.rhs(3.0, xn, pn), reps)
         with torch.no_grad():
             tt = torch.tensor(3.0, dtype=torch.float64)
-            t_torch = _time(lambda: s.rhs(tt, x0, pt), reps // 3)
+            t_torch = _time(lambda: s.rhs(tt, x0, pt), max(1, reps // 3))
         t_ref = _time(lambda: ref(3.0, y), reps)
         rows.append((n, t_np, t_torch, t_ref))
         print(f"n={n:4d}  rhs: tsopt/numpy {t_np * 1e6:7.0f} us  tsopt/torch {t_torch * 1e6:7.0f} us  "
@@ -150,7 +151,7 @@ def orbit_costs(ns, horizon, rtol, atol):
         lam_max = float(np.abs(np.linalg.eigvals(J)).max())
         t_eval = np.linspace(0, horizon, 11)
         t0 = time.perf_counter()
-        tr = simulate(s, _NoCriterion(), t_eval=t_eval, solver=Solver("scipy", "DOP853", rtol, atol))
+        tr = simulate(s, None, t_eval=t_eval, solver=Solver("scipy", "DOP853", rtol, atol))  # the state only
         t_ts = time.perf_counter() - t0
         y0 = tr.x[0, 0].numpy()
         ref = reference_rhs(s, 2.8e5, 2500.0, 0.4)
@@ -167,8 +168,8 @@ def orbit_costs(ns, horizon, rtol, atol):
     return rows
 
 
-def deorbit_methods(rtol, atol):
-    print("\ndeorbit case, n = 20, 800 s (one evaluation of an optimization):")
+def deorbit_methods(rtol, atol, n=20, t_end=800.0):
+    print(f"\ndeorbit case, n = {n}, {t_end:g} s (one evaluation of an optimization):")
     cases = [
         ("scipy DOP853, state offset from the reference orbit", dict(), Solver("scipy", "DOP853", rtol, atol)),
         ("scipy DOP853, absolute state", dict(reference_offset=False), Solver("scipy", "DOP853", rtol, atol)),
@@ -179,38 +180,41 @@ def deorbit_methods(rtol, atol):
     ]
     base = None
     for name, kw, solver in cases:
-        s = TetheredSatelliteSystem(n=20, **{**DEORBIT, **kw})
+        s = TetheredSatelliteSystem(n=n, **{**DEORBIT, "t_end": t_end, **kw})
         t0 = time.perf_counter()
-        tr = simulate(s, _NoCriterion(), t_eval=[0.0, 800.0], solver=solver)
+        tr = simulate(s, None, t_eval=[0.0, t_end], solver=solver)
         wall = time.perf_counter() - t0
-        xP = tr.x[-1, 0, 3 * 21 : 3 * 22].numpy()
+        xP = tr.x[-1, 0, 3 * (n + 1) : 3 * (n + 2)].numpy()  # the payload
         if not s.reference_offset:
-            xP = xP - np.array([s.R0 * math.cos(s.W * 800), s.R0 * math.sin(s.W * 800), 0.0])
+            xP = xP - np.array([s.R0 * math.cos(s.W * t_end), s.R0 * math.sin(s.W * t_end), 0.0])
         base = xP if base is None else base
         print(f"  {name:55s} {wall:7.2f} s  nfev {tr.nfev:6d}  payload offset vs first {np.abs(xP - base).max():.2e} m",
               flush=True)
     # a batch of designs is one solve: the per-operation overhead, not arithmetic, dominates
-    s = TetheredSatelliteSystem(n=20, **DEORBIT)
+    s = TetheredSatelliteSystem(n=n, **{**DEORBIT, "t_end": t_end})
     for B in (1, 16):
         EA = torch.linspace(25e3, 40e3, B) if B > 1 else torch.tensor(31548.6)
         t0 = time.perf_counter()
-        tr = simulate(s, _NoCriterion(), {"EA": EA}, t_eval=[0.0, 800.0], solver=Solver("scipy", "DOP853", rtol, atol))
+        tr = simulate(s, None, {"EA": EA}, t_eval=[0.0, t_end], solver=Solver("scipy", "DOP853", rtol, atol))
         wall = time.perf_counter() - t0
         print(f"  scipy DOP853, batch of {B:2d} designs in one solve            {wall:7.2f} s  nfev {tr.nfev:6d}  "
               f"({wall / B:.2f} s per design)", flush=True)
 
 
-def main():
-    ap = argparse.ArgumentParser()
+def main(argv: list[str] | None = None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--ns", type=int, nargs="+", default=[10, 20, 50, 100])
     ap.add_argument("--horizon", type=float, default=2 * math.pi / math.sqrt(MU_EARTH / (6378137.0 + 400e3) ** 3))
     ap.add_argument("--rtol", type=float, default=1e-8)
     ap.add_argument("--atol", type=float, default=1e-6)
     ap.add_argument("--methods", action="store_true", help="also compare methods on the deorbit case")
-    a = ap.parse_args()
+    ap.add_argument("--repeats", type=int, default=300, help="right-hand-side calls per timing (torch: a third)")
+    ap.add_argument("--deorbit-n", type=int, default=20, help="particles of the deorbit case (--methods)")
+    ap.add_argument("--deorbit-t-end", type=float, default=800.0, help="horizon of the deorbit case in s (--methods)")
+    a = ap.parse_args(argv)
     torch.set_num_threads(1)
     print(f"tolerances rtol={a.rtol:g} atol={a.atol:g}; stationkeeping eq. (26)\n")
-    rows = rhs_costs(a.ns)
+    rows = rhs_costs(a.ns, a.repeats)
     if len(rows) > 1:
         n0, t0 = rows[0][0], rows[0][1]
         n1, t1 = rows[-1][0], rows[-1][1]
@@ -218,7 +222,7 @@ def main():
               f"(slope d t / d n = {(t1 - t0) / (n1 - n0) * 1e6:.2f} us per particle)\n")
     orbit_costs(a.ns, a.horizon, a.rtol, a.atol)
     if a.methods:
-        deorbit_methods(a.rtol, a.atol)
+        deorbit_methods(a.rtol, a.atol, a.deorbit_n, a.deorbit_t_end)
 
 
 if __name__ == "__main__":

@@ -1,14 +1,16 @@
 """Table 1 of the paper: eigenfrequencies (eq. 27) by linearization for n = 10, 20, 50.
 
-Writes ``experiments/tss/table1.json`` and prints a Markdown table beside Modi et al.'s, the
-paper's and the analytic values. The spectrum (FFT) column comes from the stationkeeping runs
-(``tsopt experiment=tss_stationkeeping [system.n=...]``, ``results.json``), read if present.
+Writes ``experiments/tss/table1.json`` (with ``--out DIR``: ``DIR/table1.json``) and prints a
+Markdown table beside Modi et al.'s, the paper's and the analytic values. The spectrum (FFT)
+column comes from the stationkeeping runs (``tsopt experiment=tss_stationkeeping
+[system.n=...]``, ``results.json`` beside this script), read if present.
 
-    PYTHONPATH=. python experiments/tss/table1.py
+    PYTHONPATH=. python experiments/tss/table1.py [--out experiments/tss]
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -22,7 +24,10 @@ HERE = Path(__file__).resolve().parent
 SK = dict(L_T=100e3, rho_T=5.76e-3, M_P=500.0, I_P=(47.0, 38.0, 38.0), EA=2.8e5, D=2500.0)  # eq. (26)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, default=HERE, help="folder for table1.json (default: this script's folder)")
+    args = ap.parse_args(argv)
     torch.set_default_dtype(torch.float64)
     rows = {}
     for n in (10, 20, 50):
@@ -39,7 +44,8 @@ def main() -> None:
         f = HERE / sub / "results.json"
         if f.exists():
             fft[n] = json.loads(f.read_text())["frequencies_fft"]
-    (HERE / "table1.json").write_text(json.dumps({"linearization": rows, "analytic": analytic, "fft": fft,
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "table1.json").write_text(json.dumps({"linearization": rows, "analytic": analytic, "fft": fft,
                                                   "paper": TABLE1_PAPER, "modi": TABLE1_MODI}, indent=2))
     fmt = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
     head = "| mode | Modi et al. | paper | analytic | lin. n=10 | lin. n=20 | lin. n=50 | " + " | ".join(
