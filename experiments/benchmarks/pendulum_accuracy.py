@@ -16,6 +16,8 @@ inf-norm relative) at every design.
 
     PYTHONPATH=. python experiments/benchmarks/pendulum_accuracy.py            # ~6-11 min
     PYTHONPATH=. python experiments/benchmarks/pendulum_accuracy.py --quick    # t_end=10 s
+    PYTHONPATH=. python experiments/benchmarks/pendulum_accuracy.py [--quick] [--repeats N] [--t-end T]
+``--t-end`` overrides the horizon (default 100 s, 10 s with ``--quick``); a short one is a smoke run.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import importlib
+import inspect
 import os
 import statistics
 import time
@@ -39,17 +42,19 @@ from tsopt.systems.pendulum import ElasticPendulum
 WRT = ("c", "d", "k")
 DESIGNS = {
     "nominal (c=20, d=1, k=1)": dict(c=20.0, d=1.0, k=1.0),
-    "global opt. region (c=40, d=0.18, k=3.56)": dict(c=40.0, d=0.18, k=3.56),
-    "c=10, d=3.35, k=4": dict(c=10.0, d=3.35, k=4.0),
+    # the two global optima of the benchmark (experiments/pendulum/README.md): L-BFGS-B's at the
+    # edge of an instability, CMA-ES's beside a region of collapsing designs
+    "global opt., L-BFGS-B (c=40, d=0.1358, k=4)": dict(c=40.0, d=0.1358, k=4.0),
+    "global opt., CMA-ES (c=12.81, d=0.1, k=-4)": dict(c=12.81, d=0.1, k=-4.0),
 }
 YARDSTICK = "torchdiffeq dopri5 rtol=1e-8"
 BASE = "scipy DOP853 rtol=1e-8"
-DEFAULT = "scipy DOP853 rtol=1e-7"
+DEFAULT = "scipy DOP853 rtol=3e-8"
 
 
 def candidates() -> dict[str, Solver]:
     c = {}
-    for rtol in (1e-6, 1e-7, 3e-8, 1e-8):  # 3e-8: between the current default and 1e-8
+    for rtol in (1e-6, 1e-7, 3e-8, 1e-8):  # 3e-8: the default since issue 2's accuracy check
         c[f"scipy DOP853 rtol={rtol:.0e}".replace("e-0", "e-")] = Solver("scipy", "DOP853", rtol, rtol / 100)
     c["scipy LSODA rtol=1e-8"] = Solver("scipy", "LSODA", 1e-8, 1e-10)
     c["scipy RK45 rtol=1e-8"] = Solver("scipy", "RK45", 1e-8, 1e-10)
@@ -89,8 +94,10 @@ def provenance(start: dict | None = None) -> tuple[str, dict]:
     says whether the files changed on disk during the run.
     """
     root = os.path.dirname(importlib.import_module("tsopt").__file__)
+    # the file that defines ElasticPendulum (systems/pendulum.py, or wherever the model moved)
+    model = os.path.relpath(inspect.getsourcefile(ElasticPendulum), root)
     h = {f: hashlib.sha1(open(os.path.join(root, f), "rb").read()).hexdigest()[:10]
-         for f in ("simulate.py", "sensitivity.py", os.path.join("systems", "pendulum.py"))}
+         for f in ("simulate.py", "sensitivity.py", model)}
     text = f"load average {os.getloadavg()[0]:.2f} (2 cores); tsopt sources sha1 {h}"
     if start is not None:
         changed = [f for f in h if h[f] != start[f]]
@@ -98,14 +105,15 @@ def provenance(start: dict | None = None) -> tuple[str, dict]:
     return text, h
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="t_end=10 s and 1 timing round (smoke run)")
     ap.add_argument("--repeats", type=int, default=None, help="timing rounds at the nominal design (default 3; 1 with --quick)")
-    args = ap.parse_args()
+    ap.add_argument("--t-end", type=float, default=None, help="horizon in s (default 100; 10 with --quick)")
+    args = ap.parse_args(argv)
     torch.set_num_threads(1)  # tiny tensors: intra-op threads only add overhead
     repeats = args.repeats or (1 if args.quick else 3)
-    t_end = 10.0 if args.quick else 100.0
+    t_end = args.t_end if args.t_end is not None else (10.0 if args.quick else 100.0)
     system = ElasticPendulum(t_end=t_end)
     criterion = SquaredStateIntegral("theta")
     cands = candidates()
@@ -203,7 +211,7 @@ def main() -> None:
     print(f"\ncheapest (wall time, values + fwd) at least as accurate as the yardstick: {best}")
     if best_nfev != best:
         print(f"  (by nfev, which ignores the per-evaluation cost of each backend: {best_nfev})")
-    print(f"tsopt.simulate.Solver() default is {DEFAULT} (atol 1e-9): "
+    print(f"tsopt.simulate.Solver() default is {DEFAULT} (atol rtol/100): "
           + ("CONFIRMED" if best == DEFAULT else ("it qualifies but is not the cheapest" if DEFAULT in ok
              else f"REFUTED: less accurate than the yardstick in {len(fails[DEFAULT])} of {len(DESIGNS) * len(keys)} comparisons")))
     print("\nend:", provenance(prov)[0])
