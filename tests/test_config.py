@@ -108,3 +108,19 @@ def test_unknown_choice_is_an_error_naming_it():
 def test_wrong_type_is_an_error():
     with pytest.raises(ConfigCompositionException):
         compose("config", overrides=["solver.rtol=tight"])
+
+
+def test_no_public_name_shadows_a_submodule():
+    # `from tsopt.x import x` in tsopt/__init__.py once made `tsopt.simulate` and `tsopt.gather`
+    # functions that hid their modules (Hydra _target_ paths and `import tsopt.x as m` broke)
+    import importlib
+    import inspect
+    import pkgutil
+
+    import tsopt
+
+    for info in pkgutil.walk_packages(tsopt.__path__, prefix="tsopt."):
+        module = importlib.import_module(info.name)
+        parent, _, leaf = info.name.rpartition(".")
+        attr = getattr(importlib.import_module(parent), leaf, None)
+        assert attr is None or attr is module or inspect.ismodule(attr), f"{parent}.{leaf} is {attr!r}, not the module"

@@ -19,7 +19,7 @@ from hydra import compose, initialize_config_module
 
 import tsopt
 from tsopt.config import register_configs
-from tsopt.gather import gather, write_gathered
+from tsopt.gathering import gather, write_gathered
 from tsopt.study import run
 
 TINY = ["system.model.t_end=4", "progress=false", "figures=false"]
@@ -88,7 +88,7 @@ def test_gather_lists_completed_failed_and_incomplete(tmp_path):
 
 
 def test_gather_cli_on_missing_dir(tmp_path):
-    from tsopt.gather import main
+    from tsopt.gathering import main
 
     assert main([str(tmp_path / "nope")]) == 2
 

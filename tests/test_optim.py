@@ -20,7 +20,7 @@ from tsopt.optim import (
     minimize_lockstep,
 )
 from tsopt.params import DesignSpace
-from tsopt.simulate import Solver
+from tsopt.integrate import Solver
 from tsopt.systems.pendulum import ElasticPendulum
 
 CONCEPTS = ("controller", "structural", "global")

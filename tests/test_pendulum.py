@@ -10,7 +10,8 @@ import torch
 
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.dynamics.base import AbstractStandardFormSystem
-from tsopt.simulate import Solver, _to_numpy, simulate
+from tsopt.integrate import Solver, simulate
+from tsopt.integrate import to_numpy as _to_numpy
 from tsopt.systems.pendulum import ElasticPendulum
 
 # Exact algebra on O(10) numbers (the quadratic for dr, then the energy of the result): the

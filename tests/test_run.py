@@ -130,3 +130,19 @@ def test_full_benchmark(tmp_path):
     # the controller optimum: -1.347 (the paper prints -0.134, see the README)
     assert rows["controller", "lbfgsb"]["params"]["k"] == pytest.approx(-1.347, abs=0.001)
     assert rows["controller", "cmaes"]["params"]["k"] == pytest.approx(-1.347, abs=0.001)
+
+
+def test_tmd_benchmark_smoke(tmp_path):
+    # the third system through the same generic runner: its own columns, its closed-form reference
+    record = run(_cfg(["experiment=tmd_benchmark", "benchmark.optimizer_configs.lbfgsb.maxiter=2",
+                       "benchmark.optimizer_configs.cmaes.maxiter=2", "benchmark.optimizer_configs.cmaes.popsize=4",
+                       "plot_points=101", "progress=false"]), output_dir=tmp_path)
+    assert {r["concept"] for r in record["runs"]} == {"controller", "structural", "global"}
+    assert all(set(r["params"]) == {"k_a", "c_a", "g"} for r in record["runs"])
+    (ref,) = record["reference_designs"]
+    assert ref["concept"] == "structural" and ref["psi"] == pytest.approx(4.4454364, rel=1e-6)  # Lyapunov value
+    table = (tmp_path / "results.md").read_text()
+    assert "| k_a (N/m) | c_a (N s/m) | g (N s/m) |" in table and "Closed form (Warburton 1982)" in table
+    assert "theta" not in table
+    for name in ("trajectories.png", "convergence.png", "trajectories.npz"):
+        assert (tmp_path / name).stat().st_size > 0

@@ -1,4 +1,4 @@
-"""tsopt.simulate: batching, backends, output shapes, validation and failed designs."""
+"""tsopt.integrate.simulate: batching, backends, output shapes, validation and failed designs."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from scipy.integrate import simpson
 from tsopt.criteria import SquaredStateIntegral, WeightedSum
 from tsopt.params import DesignSpace
 from tsopt.sensitivity import full_params
-from tsopt.simulate import Solver, simulate
+from tsopt.integrate import Solver, simulate
 from tsopt.systems.pendulum import ElasticPendulum
 
 TIGHT = Solver(rtol=1e-10, atol=1e-12)

@@ -14,7 +14,7 @@ from scipy.optimize import minimize
 import tsopt
 from tsopt.config import register_configs
 from tsopt.dynamics.base import AbstractStandardFormSystem
-from tsopt.simulate import _to_numpy
+from tsopt.integrate import to_numpy as _to_numpy
 from tsopt.study import run
 from tsopt.systems.tmd import RELATIVE, TunedMassDamper, warburton_h2
 

@@ -9,7 +9,24 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
+import inspect
+
 from hydra.core.config_store import ConfigStore
+
+from tsopt.systems.pendulum.model import TABLE3, ElasticPendulum
+from tsopt.systems.tmd.model import TunedMassDamper
+from tsopt.systems.tss import DEFAULTS as TSS_DEFAULTS
+from tsopt.systems.tss import TetheredSatelliteSystem, TSSEnergyCriterion
+
+
+def _defaults(cls) -> dict:
+    """The keyword defaults of ``cls``'s constructor: each default is stated once, in the model,
+    and the schemas below read it from there (so YAML, schema and API cannot disagree)."""
+    return {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items() if p.default is not p.empty}
+
+
+_PENDULUM = _defaults(ElasticPendulum)
+_TMD = _defaults(TunedMassDamper)
 
 
 @dataclass
@@ -21,19 +38,21 @@ class ParamConf:
 
 @dataclass
 class PendulumConf:
+    """Schema of :class:`tsopt.ElasticPendulum`; defaults from its constructor and Table 3."""
+
     _target_: str = "tsopt.ElasticPendulum"
-    m: float = 1.0  # kg
-    g: float = 9.81  # m/s^2
-    theta0_deg: float = 30.0  # deg
-    r_eq: float = 1.5  # m
-    W_ini: float = 8.0  # N m
-    c: ParamConf = field(default_factory=lambda: ParamConf(20.0, 10.0, 40.0))  # N/m
-    d: ParamConf = field(default_factory=lambda: ParamConf(1.0, 0.1, 10.0))  # N s/m
-    k: ParamConf = field(default_factory=lambda: ParamConf(1.0, -4.0, 4.0))  # m/(s rad^2)
-    r0_branch: str = "compressed"
-    W_ini_reading: str = "literal"
-    t_end: float = 100.0  # s
-    r_min: float = 0.01  # m
+    m: float = _PENDULUM["m"]  # kg
+    g: float = _PENDULUM["g"]  # m/s^2
+    theta0_deg: float = _PENDULUM["theta0_deg"]  # deg
+    r_eq: float = _PENDULUM["r_eq"]  # m
+    W_ini: float = _PENDULUM["W_ini"]  # N m
+    c: ParamConf = field(default_factory=lambda: ParamConf(**TABLE3["c"]))  # N/m
+    d: ParamConf = field(default_factory=lambda: ParamConf(**TABLE3["d"]))  # N s/m
+    k: ParamConf = field(default_factory=lambda: ParamConf(**TABLE3["k"]))  # m/(s rad^2)
+    r0_branch: str = _PENDULUM["r0_branch"]
+    W_ini_reading: str = _PENDULUM["W_ini_reading"]
+    t_end: float = _PENDULUM["t_end"]  # s
+    r_min: float = _PENDULUM["r_min"]  # m
 
 
 @dataclass
@@ -95,7 +114,7 @@ class SensitivityConf:
 
 @dataclass
 class SolverConf:
-    _target_: str = "tsopt.Solver"  # top-level name: tsopt.simulate is also the function
+    _target_: str = "tsopt.Solver"
     backend: str = "scipy"
     method: str = "DOP853"
     rtol: float = 3e-8
@@ -176,54 +195,63 @@ def register_configs() -> None:
     cs.store(group="system", name="tmd_schema", node=SystemConf(name="tmd", model=TMDConf(), criterion=SquaredStateConf(state="x1")))
 
 
+_TSS = _defaults(TetheredSatelliteSystem)
+_TSS_ENERGY = _defaults(TSSEnergyCriterion)
+
+
 @dataclass
 class TSSConf:
-    """Tethered satellite system, paper section 3 (tsopt.systems.tss.TetheredSatelliteSystem)."""
+    """Tethered satellite system, paper section 3 (tsopt.systems.tss.TetheredSatelliteSystem).
+
+    Every default is read from the model (its constructor and ``tsopt.systems.tss.DEFAULTS``), so
+    the schema and a model built from Python cannot disagree; ``conf/system/tss_*.yaml`` set the
+    scenarios' own values.
+    """
 
     _target_: str = "tsopt.systems.tss.TetheredSatelliteSystem"
     n: int = "${system.n}"  # type: ignore[assignment]  # particles: set by system.n
-    altitude: float = 400.0e3  # m
-    mu: float = 3.986004418e14  # m^3/s^2
-    M_S: float = 415.0e3  # kg
-    I_S: list[float] = field(default_factory=lambda: [1.0e8, 2.0e8, 2.8e8])  # kg m^2, body x (radial), y, z
-    h_S: float = 10.0  # m, attachment below the station's centre of mass
-    M_P: float = 170.0  # kg
-    I_P: list[float] = field(default_factory=lambda: [17.0, 14.0, 14.0])  # kg m^2
-    L_T: float = 20.0e3  # m
-    rho_T: float = 0.3e-3  # kg/m
-    EA: ParamConf = field(default_factory=lambda: ParamConf(31548.6, 1.0e4, 1.0e5))  # N
-    D: ParamConf = field(default_factory=lambda: ParamConf(2500.0, 0.0, 2.0e4))  # N s
-    a_P: ParamConf = field(default_factory=lambda: ParamConf(0.4, 0.05, 1.0))  # m
-    control: str = "none"  # none | longitudinal | lateral | nonlinear | sum
-    k1: ParamConf = field(default_factory=lambda: ParamConf(0.0, -1.0e3, 1.0e4))  # N/m
-    k2: ParamConf = field(default_factory=lambda: ParamConf(0.0, 0.0, 1.0e6))  # N s/m
-    k3: ParamConf = field(default_factory=lambda: ParamConf(0.0, -1.0e3, 1.0e3))  # N/rad
-    k4: ParamConf = field(default_factory=lambda: ParamConf(0.0, -1.0e5, 1.0e5))  # N s/rad
-    k5: ParamConf = field(default_factory=lambda: ParamConf(0.0, -1.0e8, 1.0e8))  # N s^2/rad^2
-    pt1: bool = True
-    omega_E: float = 1.0  # 1/s
-    slack: bool = False
-    in_plane_deg: float = 0.0
-    out_of_plane_deg: float = 0.0
-    longitudinal_m: float = 0.0
-    payload_spin: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # rad/s
-    t_end: float = 800.0  # s
-    reference_offset: bool = True
-    max_strain: float = 2.0
+    altitude: float = _TSS["altitude"]  # m
+    mu: float = _TSS["mu"]  # m^3/s^2
+    M_S: float = _TSS["M_S"]  # kg
+    I_S: list[float] = field(default_factory=lambda: list(_TSS["I_S"]))  # kg m^2, body x (radial), y, z
+    h_S: float = _TSS["h_S"]  # m, attachment below the station's centre of mass
+    M_P: float = _TSS["M_P"]  # kg
+    I_P: list[float] = field(default_factory=lambda: list(_TSS["I_P"]))  # kg m^2
+    L_T: float = _TSS["L_T"]  # m
+    rho_T: float = _TSS["rho_T"]  # kg/m
+    EA: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["EA"]))  # N
+    D: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["D"]))  # N s
+    a_P: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["a_P"]))  # m
+    control: str = _TSS["control"]  # none | longitudinal | lateral | nonlinear | sum
+    k1: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["k1"]))  # N/m
+    k2: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["k2"]))  # N s/m
+    k3: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["k3"]))  # N/rad
+    k4: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["k4"]))  # N s/rad
+    k5: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["k5"]))  # N s^2/rad^2
+    pt1: bool = _TSS["pt1"]
+    omega_E: float = _TSS["omega_E"]  # 1/s
+    slack: bool = _TSS["slack"]
+    in_plane_deg: float = _TSS["in_plane_deg"]  # deg
+    out_of_plane_deg: float = _TSS["out_of_plane_deg"]  # deg
+    longitudinal_m: float = _TSS["longitudinal_m"]  # m
+    payload_spin: list[float] = field(default_factory=lambda: list(_TSS["payload_spin"]))  # rad/s
+    t_end: float = _TSS["t_end"]  # s
+    reference_offset: bool = _TSS["reference_offset"]
+    max_strain: float = _TSS["max_strain"]
 
 
 @dataclass
 class TSSEnergyConf:
     _target_: str = "tsopt.systems.tss.TSSEnergyCriterion"
-    weight_kinetic: float = 1.0
-    weight_elastic: float = 1.0
+    weight_kinetic: float = _TSS_ENERGY["weight_kinetic"]
+    weight_elastic: float = _TSS_ENERGY["weight_elastic"]
 
 
 @dataclass
 class TSSSystemConf(SystemConf):
     """The tss system group: ``system.n`` is the particle count (20 optimization, 50 validation)."""
 
-    n: int = 20
+    n: int = _TSS["n"]
 
 
 @dataclass
@@ -244,10 +272,10 @@ class TMDConf:
     """
 
     _target_: str = "tsopt.TunedMassDamper"
-    mass_ratio: float = 0.05  # m2 / m1
-    m1: float = 1.0  # kg
-    k1: float = 1.0  # N/m
+    mass_ratio: float = _TMD["mass_ratio"]  # m2 / m1
+    m1: float = _TMD["m1"]  # kg
+    k1: float = _TMD["k1"]  # N/m
     k_a: DerivedParamConf = field(default_factory=DerivedParamConf)  # N/m
     c_a: DerivedParamConf = field(default_factory=DerivedParamConf)  # N s/m
     g: DerivedParamConf = field(default_factory=DerivedParamConf)  # N s/m
-    t_end: float = 300.0  # s
+    t_end: float = _TMD["t_end"]  # s

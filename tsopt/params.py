@@ -131,6 +131,44 @@ class BoundedParameter(nn.Parameter):
         )
 
 
+ParamSpec = float | Mapping[str, float | None] | None
+
+
+def make_parameter(spec: ParamSpec, default: Mapping[str, float], *, name: str, unit: str = "",
+                   group: str = "structural") -> BoundedParameter:
+    """A design parameter from a system's constructor argument.
+
+    Args:
+        spec: ``None`` (the default), a number (the nominal value, default bounds) or a partial
+            ``{value, lower, upper}`` mapping (missing or ``None`` entries take the default).
+        default: ``{value, lower, upper}``, the system's own defaults (stated once, there).
+        name, unit, group: as :class:`BoundedParameter`.
+
+    Raises:
+        ValueError: for keys other than value, lower, upper, and everything BoundedParameter
+            refuses; the message names the parameter.
+    """
+    if spec is None:
+        merged = dict(default)
+    elif isinstance(spec, Mapping):
+        unknown = set(spec) - {"value", "lower", "upper"}
+        if unknown:
+            raise ValueError(f"design parameter '{name}': unknown key(s) {sorted(unknown)}; allowed: value, lower, upper")
+        merged = {**default, **{k: v for k, v in spec.items() if v is not None}}
+    else:
+        merged = {**default, "value": float(spec)}
+    return BoundedParameter(float(merged["value"]), float(merged["lower"]), float(merged["upper"]),
+                            unit=unit, group=group, name=name)
+
+
+def positive(owner: str, key: str, value) -> float:
+    """``float(value)``, refused with a message naming ``owner.key`` unless finite and > 0."""
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{owner}: {key}={value} must be a finite number > 0")
+    return value
+
+
 def design_parameters(module: nn.Module) -> dict[str, BoundedParameter]:
     """All design parameters of ``module``, keyed by their attribute path (e.g. ``"c"``)."""
     out = {}

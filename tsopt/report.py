@@ -46,7 +46,7 @@ class StudyReport:
     #: key of the reference designs (with their psi in this model) in ``results.json``
     reference_key: str = "reference_designs"
 
-    def reference_designs(self) -> dict[str, dict[str, float]]:
+    def reference_designs(self, system) -> dict[str, dict[str, float]]:
         """``{concept: {parameter: value}}`` of published designs (all parameters). Default: none."""
         return {}
 
@@ -89,7 +89,7 @@ class StudyReport:
                       r["stop_reason"], note]
             lines.append("| " + " | ".join(cells) + " |")
         if reference:
-            lines += ["", f"{self.reference_label} (parameters as printed; psi of those parameters evaluated in this model):", ""]
+            lines += ["", f"{self.reference_label} (the designs as published; their psi evaluated in this model):", ""]
             head = ["concept"] + [f"{k} ({units[k]})" if units[k] else k for k in names] + ["psi in this model"]
             lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
             for r in reference:

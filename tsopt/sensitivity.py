@@ -6,7 +6,7 @@
   adjoint variables), on a dense output grid.
 - ``"backprop"``: reverse-mode autograd through the torchdiffeq solver.
 - ``"forward"``: forward sensitivity equations integrated with the state in one batched solve
-  (complex-step tangents, see :mod:`tsopt.simulate`); works with both backends.
+  (complex-step tangents, see :mod:`tsopt.integrate`); works with both backends.
 - ``"fd"``: central finite differences in the scaled coordinates, all ``2 h`` perturbed
   designs in one batched solve (they share step sizes, so the integration noise cancels).
 
@@ -24,9 +24,21 @@ import torch
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
 from tsopt.params import DesignSpace
-from tsopt.simulate import Solver, simulate
+from tsopt.integrate import ForwardSensitivity, Solver, get_gradient_method, simulate
 
 METHODS = ("adjoint", "backprop", "forward", "fd")
+
+
+def check_sensitivity(method: str, solver: Solver) -> None:
+    """The one place a sensitivity setting is checked (configs, problems, value_and_grad).
+
+    Raises:
+        ValueError: naming the method and what is allowed, or why the solver cannot run it.
+    """
+    if method not in METHODS:
+        raise ValueError(f"sensitivity method '{method}' is unknown; allowed: {list(METHODS)}")
+    if method != "fd":
+        get_gradient_method(method, solver)  # backprop / adjoint need torchdiffeq
 
 
 @dataclass
@@ -73,14 +85,13 @@ def value_and_grad(
     Raises:
         ValueError: for an unknown method, or backprop/adjoint with the scipy backend.
     """
-    if method not in METHODS:
-        raise ValueError(f"sensitivity method '{method}' is unknown; allowed: {list(METHODS)}")
     solver = solver or Solver()
+    check_sensitivity(method, solver)
     U = _as_batch(u)
     B, h = U.shape
     scale = space.scale()
     if method == "forward":
-        tr = simulate(system, criterion, full_params(space, U), solver=solver, sensitivity="forward", wrt=space.names)
+        tr = simulate(system, criterion, full_params(space, U), solver=solver, sensitivity=ForwardSensitivity(space.names))
         grad = torch.stack([tr.dpsi[k] for k in space.names], dim=-1).cpu().numpy() * scale
         return Evaluation(tr.psi.cpu().numpy(), grad, tr.failed.cpu().numpy(), tr.reasons, B)
     if method == "fd":

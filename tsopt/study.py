@@ -22,8 +22,8 @@ from tsopt.optim import DesignProblem, OptimizationResult, minimize_lockstep
 from tsopt.optim.problem import merge_params
 from tsopt.params import GROUPS, DesignSpace, design_parameters
 from tsopt.report import StudyReport, best_per_concept
-from tsopt.sensitivity import METHODS
-from tsopt.simulate import Solver, simulate
+from tsopt.sensitivity import check_sensitivity
+from tsopt.integrate import Solver, simulate
 from tsopt.tracking import AbstractTracker, HistoryCSV, provenance, write_atomic, write_json
 
 log = logging.getLogger("tsopt")
@@ -47,15 +47,8 @@ def build(cfg: DictConfig) -> tuple[AbstractSystem, AbstractCriterion, Solver, S
     device = str(cfg.device)
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"device={device} but torch sees no CUDA device; use device=cpu")
-    method = cfg.sensitivity.method
-    if method not in METHODS:
-        raise ValueError(f"sensitivity.method={method} is unknown; allowed: {list(METHODS)}")
     solver: Solver = instantiate(cfg.solver)
-    if method in ("backprop", "adjoint") and solver.backend != "torchdiffeq":
-        raise ValueError(
-            f"sensitivity={method} differentiates through the integrator: use a torchdiffeq "
-            f"solver, e.g. solver=dopri8 (got solver.backend={solver.backend})"
-        )
+    check_sensitivity(cfg.sensitivity.method, solver)
     system: AbstractSystem = instantiate(cfg.system.model).to(device)
     criterion: AbstractCriterion = instantiate(cfg.system.criterion)
     tight = Solver(backend="scipy", method="DOP853", rtol=float(cfg.tight.rtol), atol=float(cfg.tight.atol))
@@ -177,7 +170,7 @@ def _separate_optima_combined(system, criterion, runs: Sequence[Mapping], tight:
 
 def _reference_psi(system, criterion, report: StudyReport, runs: Sequence[Mapping], tight: Solver) -> list[dict] | None:
     """The report's reference designs of the concepts that ran, with their psi in this model."""
-    designs = report.reference_designs()
+    designs = report.reference_designs(system)
     concepts = [c for c in dict.fromkeys(r["concept"] for r in runs) if c in designs]
     if not concepts:
         return None

@@ -16,3 +16,5 @@ model:
   t_end: 300.0      # s; the neglected tail is <= 2e-13 of psi at mass ratio 0.05
 criterion:
   state: x1         # psi = int_0^t_end x1^2 dt
+report:
+  _target_: tsopt.systems.tmd.report.TMDReport   # the closed-form optimum beside the results

@@ -36,7 +36,7 @@ import torch
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.params import DesignSpace
 from tsopt.sensitivity import value_and_grad
-from tsopt.simulate import Solver, simulate
+from tsopt.integrate import Solver, simulate
 from tsopt.systems.pendulum import ElasticPendulum
 
 WRT = ("c", "d", "k")
@@ -97,7 +97,7 @@ def provenance(start: dict | None = None) -> tuple[str, dict]:
     # the file that defines ElasticPendulum (systems/pendulum.py, or wherever the model moved)
     model = os.path.relpath(inspect.getsourcefile(ElasticPendulum), root)
     h = {f: hashlib.sha1(open(os.path.join(root, f), "rb").read()).hexdigest()[:10]
-         for f in ("simulate.py", "sensitivity.py", model)}
+         for f in ("integrate/simulation.py", "integrate/forward.py", "integrate/backends.py", "sensitivity.py", model)}
     text = f"load average {os.getloadavg()[0]:.2f} (2 cores); tsopt sources sha1 {h}"
     if start is not None:
         changed = [f for f in h if h[f] != start[f]]
@@ -202,7 +202,7 @@ def main(argv: list[str] | None = None) -> None:
               f"nfev at nominal values {results[nominal][c]['nfev_v']}, fwd {results[nominal][c]['nfev_f']}")
     fails = {c: [(d, k) for d in DESIGNS for k in keys if errs[c][d][k] > errs[YARDSTICK][d][k]] for c in cands if c not in ok}
     short = {d: f"design {i}" for i, d in enumerate(DESIGNS)}
-    print("not as accurate (every failing comparison, candidate > yardstick; design 0 = nominal, 1 = c=40..., 2 = c=10...):")
+    print("not as accurate (every failing comparison, candidate > yardstick; designs numbered as listed above, 0 = nominal):")
     for c, f in fails.items():
         items = "; ".join(f"{k} {short[d]} {errs[c][d][k]:.1e} > {errs[YARDSTICK][d][k]:.1e}" for d, k in f)
         print(f"  {c:32s} {len(f):2d} of {len(DESIGNS) * len(keys)}: {items}")

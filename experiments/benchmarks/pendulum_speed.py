@@ -43,10 +43,10 @@ import torch
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.params import DesignSpace
 from tsopt.sensitivity import full_params, value_and_grad
-from tsopt.simulate import Solver, simulate
+from tsopt.integrate import Solver, simulate
 from tsopt.systems.pendulum import ElasticPendulum
 
-tsim = importlib.import_module("tsopt.simulate")  # the module (tsopt.simulate is also the function)
+tsim = importlib.import_module("tsopt.integrate.backends")
 DEFAULT = Solver()
 #: torchdiffeq dopri8 at the tolerance that pendulum_accuracy.py finds at least as accurate
 #: as dopri5 at rtol 1e-8 / atol 1e-10 (see README.md); override with --dopri8-rtol.
@@ -105,7 +105,7 @@ def bench(rows: dict[str, tuple[Callable, int]]) -> tuple[dict[str, float], dict
 class Instrument:
     """Times every RHS call inside solve_ivp (scipy path) and _Extended.forward (torch path).
 
-    Monkeypatches ``tsopt.simulate.solve_ivp`` / ``_Extended.forward`` for one call only;
+    Monkeypatches ``tsopt.integrate.backends.solve_ivp`` / ``Extended.forward`` for one call only;
     tsopt itself is unchanged. The two perf_counter calls add ~0.1 us per RHS call.
     """
 
@@ -130,7 +130,7 @@ class Instrument:
         return sol
 
     def run_tsopt(self, fn, torch_path: bool = False):
-        orig_ivp, orig_fwd = tsim.solve_ivp, tsim._Extended.forward
+        orig_ivp, orig_fwd = tsim.solve_ivp, tsim.Extended.forward
         inst = self
 
         def fwd(module, t, s):
@@ -141,7 +141,7 @@ class Instrument:
             return out
 
         if torch_path:
-            tsim._Extended.forward = fwd
+            tsim.Extended.forward = fwd
         else:
             tsim.solve_ivp = self.solve_ivp
         try:
@@ -149,7 +149,7 @@ class Instrument:
             fn()
             return time.perf_counter() - t0
         finally:
-            tsim.solve_ivp, tsim._Extended.forward = orig_ivp, orig_fwd
+            tsim.solve_ivp, tsim.Extended.forward = orig_ivp, orig_fwd
 
 
 def micro(fn, n: int, repeats: int = 5) -> float:
@@ -182,7 +182,7 @@ def provenance(start: dict | None = None) -> tuple[str, dict]:
     # the file that defines ElasticPendulum (systems/pendulum.py, or wherever the model moved)
     model = os.path.relpath(inspect.getsourcefile(ElasticPendulum), root)
     h = {f: hashlib.sha1(open(os.path.join(root, f), "rb").read()).hexdigest()[:10]
-         for f in ("simulate.py", "sensitivity.py", model)}
+         for f in ("integrate/simulation.py", "integrate/forward.py", "integrate/backends.py", "sensitivity.py", model)}
     text = f"load average {os.getloadavg()[0]:.2f} (2 cores); tsopt sources sha1 {h}"
     if start is not None:
         changed = [f for f in h if h[f] != start[f]]

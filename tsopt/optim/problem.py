@@ -12,8 +12,8 @@ import torch
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
 from tsopt.params import DesignSpace
-from tsopt.sensitivity import METHODS, Evaluation, full_params, value_and_grad
-from tsopt.simulate import Solver, simulate
+from tsopt.sensitivity import Evaluation, check_sensitivity, full_params, value_and_grad
+from tsopt.integrate import Solver, simulate
 
 log = logging.getLogger("tsopt")
 
@@ -50,10 +50,9 @@ class DesignProblem:
         failure_penalty: float = DEFAULT_FAILURE_PENALTY,
         name: str = "",
     ) -> None:
-        if sensitivity not in METHODS:
-            raise ValueError(f"sensitivity method '{sensitivity}' is unknown; allowed: {list(METHODS)}")
         self.system, self.criterion, self.space = system, criterion, space
         self.solver = solver or Solver()
+        check_sensitivity(sensitivity, self.solver)
         self.sensitivity = sensitivity
         self.fd_step = fd_step
         self.failure_penalty = float(failure_penalty)

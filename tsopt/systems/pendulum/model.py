@@ -9,7 +9,7 @@ import torch
 
 from tsopt.dynamics.base import AbstractStandardFormSystem, Params, namespace, stack_last
 from tsopt.dynamics.control import sliding_mode_acceleration
-from tsopt.params import BoundedParameter
+from tsopt.params import make_parameter, positive
 
 ParamLike = float | Mapping[str, float]
 
@@ -30,25 +30,8 @@ TABLE4 = {
 }
 
 
-def _param(spec: ParamLike, default: Mapping[str, float], **meta) -> BoundedParameter:
-    if isinstance(spec, Mapping):
-        unknown = set(spec) - {"value", "lower", "upper"}
-        if unknown:
-            raise ValueError(
-                f"design parameter '{meta['name']}': unknown key(s) {sorted(unknown)}; "
-                "allowed: value, lower, upper"
-            )
-        merged = {**default, **spec}
-    else:
-        merged = {**default, "value": float(spec)}
-    return BoundedParameter(merged["value"], merged["lower"], merged["upper"], **meta)
 
 
-def _positive(name: str, value: float) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"pendulum: {name}={value} must be a finite number > 0")
-    return value
 
 
 class ElasticPendulum(AbstractStandardFormSystem):
@@ -90,7 +73,8 @@ class ElasticPendulum(AbstractStandardFormSystem):
     Args:
         m: mass (kg). g: gravitational acceleration (m/s^2).
         theta0_deg: initial angle (deg). r_eq: equilibrium length (m). W_ini: initial energy (N m).
-        c, d, k: a number (the nominal value, Table 3's bounds) or ``{value, lower, upper}``.
+        c, d, k: ``None`` (Table 3's value and bounds), a number (the nominal value, Table 3's
+            bounds) or a partial ``{value, lower, upper}``.
         r0_branch: ``"compressed"`` or ``"stretched"``, see above.
         W_ini_reading: ``"literal"`` (default) or ``"above_equilibrium"``, see above.
         t_end: final time of the criterion (s), eq. (43).
@@ -110,21 +94,21 @@ class ElasticPendulum(AbstractStandardFormSystem):
         theta0_deg: float = 30.0,
         r_eq: float = 1.5,
         W_ini: float = 8.0,
-        c: ParamLike = 20.0,
-        d: ParamLike = 1.0,
-        k: ParamLike = 1.0,
+        c: ParamLike | None = None,
+        d: ParamLike | None = None,
+        k: ParamLike | None = None,
         r0_branch: str = "compressed",
         W_ini_reading: str = "literal",
         t_end: float = 100.0,
         r_min: float = 0.01,
     ) -> None:
         super().__init__()
-        self.m = _positive("m", m)  # kg
-        self.g = _positive("g", g)  # m/s^2
-        self.r_eq = _positive("r_eq", r_eq)  # m
-        self.W_ini = _positive("W_ini", W_ini)  # N m
-        self.t_end = _positive("t_end", t_end)  # s
-        self.r_min = _positive("r_min", r_min)  # m
+        self.m = positive("pendulum", "m", m)  # kg
+        self.g = positive("pendulum", "g", g)  # m/s^2
+        self.r_eq = positive("pendulum", "r_eq", r_eq)  # m
+        self.W_ini = positive("pendulum", "W_ini", W_ini)  # N m
+        self.t_end = positive("pendulum", "t_end", t_end)  # s
+        self.r_min = positive("pendulum", "r_min", r_min)  # m
         self.theta0 = math.radians(float(theta0_deg))  # rad
         if r0_branch not in ("compressed", "stretched"):
             raise ValueError(
@@ -144,9 +128,9 @@ class ElasticPendulum(AbstractStandardFormSystem):
                 f"pendulum: W_ini={self.W_ini} N m must exceed m g r_eq (1 - cos theta0) = "
                 f"{gravity_offset:.4g} N m, the energy of the angular offset alone"
             )
-        self.c = _param(c, TABLE3["c"], unit="N/m", group="structural", name="c")
-        self.d = _param(d, TABLE3["d"], unit="N s/m", group="structural", name="d")
-        self.k = _param(k, TABLE3["k"], unit="m/(s rad^2)", group="control", name="k")
+        self.c = make_parameter(c, TABLE3["c"], name="c", unit="N/m", group="structural")
+        self.d = make_parameter(d, TABLE3["d"], name="d", unit="N s/m", group="structural")
+        self.k = make_parameter(k, TABLE3["k"], name="k", unit="m/(s rad^2)", group="control")
         if not self.c.lower.item() > 0:
             raise ValueError(f"pendulum: stiffness c must stay > 0 over its bounds; got c.lower={self.c.lower.item()}")
         if not self.c.lower.item() >= self.c_min():

@@ -18,7 +18,7 @@ class PendulumReport(StudyReport):
     reference_label = "Paper, Table 4"
     reference_key = "paper_table4"
 
-    def reference_designs(self) -> dict[str, dict[str, float]]:
+    def reference_designs(self, system) -> dict[str, dict[str, float]]:
         return {concept: dict(design) for concept, design in TABLE4.items()}
 
     def figures(self, out: Path, system, t: np.ndarray, x: np.ndarray, labels: Sequence[str], runs: Sequence[Mapping]) -> None:

@@ -16,7 +16,7 @@ import torch
 from scipy.linalg import expm, solve_continuous_lyapunov
 
 from tsopt.dynamics.base import AbstractStandardFormSystem, Params, namespace, stack_last
-from tsopt.params import BoundedParameter
+from tsopt.params import make_parameter, positive
 
 ParamLike = float | Mapping[str, float | None]
 
@@ -50,8 +50,8 @@ def warburton_h2(mass_ratio: float, m1: float = 1.0, k1: float = 1.0) -> dict[st
         ``{"f", "zeta", "k_a", "c_a"}``: frequency ratio ``omega2 / omega1`` and damping ratio
         ``c_a / (2 m2 omega2)`` (dimensionless), stiffness (N/m) and damping (N s/m).
     """
-    mu = _positive("mass_ratio", mass_ratio)
-    m1, k1 = _positive("m1", m1), _positive("k1", k1)
+    mu = positive("tmd", "mass_ratio", mass_ratio)
+    m1, k1 = positive("tmd", "m1", m1), positive("tmd", "k1", k1)
     f = math.sqrt(1.0 + mu / 2.0) / (1.0 + mu)
     zeta = math.sqrt(mu * (1.0 + 3.0 * mu / 4.0) / (4.0 * (1.0 + mu) * (1.0 + mu / 2.0)))
     omega1 = math.sqrt(k1 / m1)  # rad/s
@@ -59,29 +59,8 @@ def warburton_h2(mass_ratio: float, m1: float = 1.0, k1: float = 1.0) -> dict[st
     return {"f": f, "zeta": zeta, "k_a": m2 * (f * omega1) ** 2, "c_a": 2.0 * zeta * m2 * f * omega1}
 
 
-def _positive(name: str, value: float) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"tmd: {name}={value} must be a finite number > 0")
-    return value
 
 
-def _param(spec: ParamLike | None, default: Mapping[str, float], **meta) -> BoundedParameter:
-    """A design parameter from a number, a partial ``{value, lower, upper}`` or ``None``;
-    missing and ``None`` entries take ``default`` (the model's derived nominal and bounds)."""
-    if spec is None:
-        merged = dict(default)
-    elif isinstance(spec, Mapping):
-        unknown = set(spec) - {"value", "lower", "upper"}
-        if unknown:
-            raise ValueError(
-                f"design parameter '{meta['name']}': unknown key(s) {sorted(unknown)}; "
-                "allowed: value, lower, upper"
-            )
-        merged = {**default, **{k: v for k, v in spec.items() if v is not None}}
-    else:
-        merged = {**default, "value": float(spec)}
-    return BoundedParameter(merged["value"], merged["lower"], merged["upper"], **meta)
 
 
 class TunedMassDamper(AbstractStandardFormSystem):
@@ -146,10 +125,10 @@ class TunedMassDamper(AbstractStandardFormSystem):
         t_end: float = 300.0,
     ) -> None:
         super().__init__()
-        self.mass_ratio = _positive("mass_ratio", mass_ratio)
-        self.m1 = _positive("m1", m1)  # kg
-        self.k1 = _positive("k1", k1)  # N/m
-        self.t_end = _positive("t_end", t_end)  # s
+        self.mass_ratio = positive("tmd", "mass_ratio", mass_ratio)
+        self.m1 = positive("tmd", "m1", m1)  # kg
+        self.k1 = positive("tmd", "k1", k1)  # N/m
+        self.t_end = positive("tmd", "t_end", t_end)  # s
         self.m2 = self.mass_ratio * self.m1  # kg
         self.omega1 = math.sqrt(self.k1 / self.m1)  # rad/s
         units = {
@@ -158,9 +137,9 @@ class TunedMassDamper(AbstractStandardFormSystem):
             "g": math.sqrt(self.k1 * self.m1),  # N s/m
         }
         defaults = {name: {k: v * units[name] for k, v in RELATIVE[name].items()} for name in RELATIVE}
-        self.k_a = _param(k_a, defaults["k_a"], unit="N/m", group="structural", name="k_a")
-        self.c_a = _param(c_a, defaults["c_a"], unit="N s/m", group="structural", name="c_a")
-        self.g = _param(g, defaults["g"], unit="N s/m", group="control", name="g")
+        self.k_a = make_parameter(k_a, defaults["k_a"], name="k_a", unit="N/m", group="structural")
+        self.c_a = make_parameter(c_a, defaults["c_a"], name="c_a", unit="N s/m", group="structural")
+        self.g = make_parameter(g, defaults["g"], name="g", unit="N s/m", group="control")
         if not self.k_a.lower.item() > 0:
             raise ValueError(f"tmd: stiffness k_a must stay > 0 over its bounds; got k_a.lower={self.k_a.lower.item()}")
         if not self.c_a.lower.item() >= 0:
@@ -268,7 +247,7 @@ class TunedMassDamper(AbstractStandardFormSystem):
         Raises:
             ValueError: for a design that is not asymptotically stable (``P`` does not exist).
         """
-        T = self.t_end if t_end is None else _positive("t_end", t_end)
+        T = self.t_end if t_end is None else positive("tmd", "t_end", t_end)
         x0 = np.array([0.0, 0.0, 1.0, 0.0])
         out = []
         for b, A in enumerate(self.state_matrix(params)):

@@ -1,0 +1,3 @@
+- experiment=tmd_benchmark
+- system.model.g.upper=0.02
+- progress=false
