@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from tsopt.criteria import SquaredStateIntegral
+from tsopt.integrate import Solver
 from tsopt.optim import (
     CMAES,
     DEFAULT_FAILURE_PENALTY,
@@ -18,9 +19,9 @@ from tsopt.optim import (
     evaluate_many,
     get_optimizer,
     minimize_lockstep,
+    psi_at_many,
 )
 from tsopt.params import DesignSpace
-from tsopt.integrate import Solver
 from tsopt.systems.pendulum import ElasticPendulum
 
 CONCEPTS = ("controller", "structural", "global")
@@ -142,7 +143,7 @@ def test_lbfgsb_optimum_is_not_worse_than_a_grid_scan(system20):
     pr = problem(system20, "controller")
     res = LBFGSB().minimize(pr)
     U = np.linspace(0.0, 1.0, 65)[:, None]
-    grid = np.array([pr.psi_at(u, TIGHT) for u in U])
+    grid = np.array(psi_at_many([pr] * len(U), list(U), TIGHT))  # one batched solve
     assert pr.psi_at(res.x, TIGHT) <= grid.min() * (1 + 1e-8)
     assert abs(res.x[0] - U[grid.argmin(), 0]) <= 1.0 / 64  # and in the grid minimum's cell
 

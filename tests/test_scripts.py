@@ -9,6 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
+
+import tsopt
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -21,16 +24,18 @@ def load(relpath: str):
 
 
 def test_pendulum_landscape_tiny(tmp_path, capsys):
-    load("experiments/pendulum/landscape.py").main(["--n", "3", "--out", str(tmp_path)])
+    load("experiments/pendulum/landscape.py").main(["--n", "3", "--out", str(tmp_path), "--t-end", "5"])
     for name in ("landscape.png", "landscape_readings.png", "landscape.md", "landscape.npz"):
         assert (tmp_path / name).stat().st_size > 0, name
     md = (tmp_path / "landscape.md").read_text()
     assert md.count("## W_ini_reading") == 3 and "| structural | 25.08, 0.387, 1.0 |" in md
     data = np.load(tmp_path / "landscape.npz")
     assert data["literal_compressed_cd_k1"].shape == (3, 3) and len(data["ks"]) == 13
-    # the paper's structural design scores the same here as in the benchmark's table (0.838763
-    # at rtol 1e-11; the scan runs at rtol 1e-9)
-    assert "| structural | 25.08, 0.387, 1.0 | 0.83876" in md
+    # psi of the paper's structural design over 5 s, as a separate tight solve gives it
+    system = tsopt.ElasticPendulum(t_end=5.0)
+    params = {k: torch.tensor([v], dtype=torch.float64) for k, v in dict(c=25.08, d=0.387, k=1.0).items()}
+    ref = tsopt.simulate(system, tsopt.SquaredStateIntegral("theta"), params, solver=tsopt.Solver(rtol=1e-11, atol=1e-13)).psi.item()
+    assert f"| structural | 25.08, 0.387, 1.0 | {ref:.6g} |" in md
 
 
 def test_pendulum_landscape_rejects_a_too_small_grid(tmp_path):
@@ -126,7 +131,7 @@ def test_tss_table1_tiny(tmp_path, capsys):
     data = json.loads((tmp_path / "t1" / "table1.json").read_text())
     assert set(data) == {"linearization", "analytic", "fft", "paper", "modi"}
     assert set(data["linearization"]) == {"10", "20", "50"}
-    from tsopt.tss_linear import MODE_KEYS
+    from tsopt.systems.tss import MODE_KEYS
 
     for n, row in data["linearization"].items():
         assert all(np.isfinite(row[k]) and row[k] > 0 for k in MODE_KEYS), n

@@ -13,9 +13,9 @@ import pytest
 import torch
 
 from tsopt.criteria import SquaredStateIntegral
+from tsopt.integrate import Solver, simulate
 from tsopt.params import DesignSpace
 from tsopt.sensitivity import value_and_grad
-from tsopt.integrate import Solver, simulate
 from tsopt.systems.pendulum import ElasticPendulum
 
 CRITERION = SquaredStateIntegral("theta")

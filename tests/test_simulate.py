@@ -8,9 +8,9 @@ import torch
 from scipy.integrate import simpson
 
 from tsopt.criteria import SquaredStateIntegral, WeightedSum
+from tsopt.integrate import Solver, simulate
 from tsopt.params import DesignSpace
 from tsopt.sensitivity import full_params
-from tsopt.integrate import Solver, simulate
 from tsopt.systems.pendulum import ElasticPendulum
 
 TIGHT = Solver(rtol=1e-10, atol=1e-12)

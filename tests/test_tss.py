@@ -16,9 +16,8 @@ from scipy.integrate import solve_ivp
 from tsopt.dynamics.gravity import MU_EARTH, R_EARTH, gravity_gradient_body, point_gravity
 from tsopt.dynamics.rigid_body import euler_rate, quat_rate, quat_to_matrix, rotate, rotate_transposed
 from tsopt.dynamics.tether import link_tension
-from tsopt.simulate import Solver, simulate
-from tsopt.systems.tss import TetheredSatelliteSystem, TSSEnergyCriterion
-from tsopt.tss_linear import linearize
+from tsopt.integrate import Solver, simulate
+from tsopt.systems.tss import TetheredSatelliteSystem, TSSEnergyCriterion, linearize
 
 STATIONKEEPING = dict(L_T=100e3, rho_T=5.76e-3, M_P=500.0, I_P=(47.0, 38.0, 38.0), EA=2.8e5, D=2500.0)  # eq. (26)
 SWING = dict(L_T=20e3, rho_T=0.3e-3, M_P=170.0, I_P=(17.0, 14.0, 14.0), EA=31548.6, D=2500.0)  # eq. (28)

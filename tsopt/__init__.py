@@ -6,6 +6,7 @@ The public API; see the README for a walk-through.
 from tsopt.criteria import AbstractCriterion, SquaredStateIntegral, WeightedSum
 from tsopt.dynamics import AbstractStandardFormSystem, AbstractSystem
 from tsopt.gathering import gather, write_gathered
+from tsopt.integrate import Solver, Trajectory, simulate
 from tsopt.optim import (
     CMAES,
     LBFGSB,
@@ -17,7 +18,6 @@ from tsopt.optim import (
 )
 from tsopt.params import CONCEPTS, BoundedParameter, DesignSpace
 from tsopt.sensitivity import value_and_grad
-from tsopt.integrate import Solver, Trajectory, simulate
 from tsopt.systems import ElasticPendulum, TetheredSatelliteSystem, TSSEnergyCriterion, TunedMassDamper, get_system
 
 __version__ = "0.1.0"

@@ -6,10 +6,9 @@ so a misspelled key is an error that names it instead of a silently ignored sett
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 from typing import Any, Optional
-
-import inspect
 
 from hydra.core.config_store import ConfigStore
 
@@ -132,7 +131,7 @@ class TightConf:
 
 @dataclass
 class NoTrackingConf:
-    _target_: str = "tsopt.tracking.AbstractTracker"
+    _target_: str = "tsopt.tracking.NullTracker"
 
 
 @dataclass

@@ -23,8 +23,8 @@ import torch
 
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.params import DesignSpace
 from tsopt.integrate import ForwardSensitivity, Solver, get_gradient_method, simulate
+from tsopt.params import DesignSpace
 
 METHODS = ("adjoint", "backprop", "forward", "fd")
 

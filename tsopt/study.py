@@ -18,13 +18,12 @@ from omegaconf import DictConfig, OmegaConf
 
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.optim import DesignProblem, OptimizationResult, minimize_lockstep
-from tsopt.optim.problem import merge_params
+from tsopt.integrate import Solver, simulate
+from tsopt.optim import DesignProblem, OptimizationResult, minimize_lockstep, psi_at_many
 from tsopt.params import GROUPS, DesignSpace, design_parameters
 from tsopt.report import StudyReport, best_per_concept
 from tsopt.sensitivity import check_sensitivity
-from tsopt.integrate import Solver, simulate
-from tsopt.tracking import AbstractTracker, HistoryCSV, provenance, write_atomic, write_json
+from tsopt.tracking import AbstractTracker, HistoryCSV, NullTracker, provenance, write_atomic, write_json
 
 log = logging.getLogger("tsopt")
 
@@ -64,13 +63,6 @@ def _problem(system, criterion, solver, cfg, name: str, groups: Sequence[str]) -
         system, criterion, space, solver, sensitivity=cfg.sensitivity.method,
         fd_step=float(cfg.sensitivity.fd_step), name=name,
     )
-
-
-def _tight_psi(problems: Sequence[DesignProblem], xs: Sequence[np.ndarray], tight: Solver) -> list[float]:
-    """psi of designs (one per problem) at tight tolerances, in one batched solve; not counted."""
-    merged, _ = merge_params(problems, [np.asarray(x)[None] for x in xs])
-    tr = simulate(problems[0].system, problems[0].criterion, merged, solver=tight)
-    return [float(v) for v in tr.psi]
 
 
 def _label(concept: str, optimizer: str) -> str:
@@ -252,7 +244,7 @@ def _optimize(cfg: DictConfig, out: Path, resume: bool) -> dict:
             raise ValueError("no optimizer selected: add optimizer=lbfgsb|slsqp|cmaes")
         jobs = [(cfg.concept.name, list(cfg.concept.groups), None, cfg.optimizer)]
         lockstep = False
-    tracker: AbstractTracker = instantiate(cfg.tracking) if cfg.tracking is not None else AbstractTracker()
+    tracker: AbstractTracker = instantiate(cfg.tracking) if cfg.tracking is not None else NullTracker()
     tracker.start_study(str(cfg.experiment_name), OmegaConf.to_container(cfg, resolve=True), out)
     history = HistoryCSV(out / "history.csv", keep=resume)
     ckpt = _Checkpoint(out / "checkpoint.pkl", resume)
@@ -268,8 +260,8 @@ def _optimize(cfg: DictConfig, out: Path, resume: bool) -> dict:
 
 
 def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> dict:
-    psi_opt = _tight_psi(problems, [np.asarray(r.x) for r in results], tight)
-    psi_start = _tight_psi(problems, [p.space.start() for p in problems], tight)
+    psi_opt = psi_at_many(problems, [np.asarray(r.x) for r in results], tight)
+    psi_start = psi_at_many(problems, [p.space.start() for p in problems], tight)
     for r, a, b in zip(results, psi_opt, psi_start):
         r.psi_tight, r.psi_initial_tight = a, b
     runs = [r.to_dict() for r in results]

@@ -9,6 +9,7 @@ no ``results.json``. Trackers (``tracking=mlflow``) receive the same events.
 
 from __future__ import annotations
 
+import abc
 import csv
 import datetime as _dt
 import json
@@ -109,23 +110,47 @@ def provenance(cfg=None, seeds: Mapping | None = None) -> dict:
     }
 
 
-class AbstractTracker:
-    """Receives a study's events; the default does nothing (``tracking=none``)."""
+class AbstractTracker(abc.ABC):
+    """Receives a study's events (the contract of ``tracking=...``)."""
 
+    @abc.abstractmethod
     def start_study(self, name: str, config: Mapping, output_dir: Path) -> None:
         """A study begins (``config``: the composed config as a plain dict)."""
 
+    @abc.abstractmethod
     def start_run(self, concept: str, optimizer: str, params: Mapping) -> None:
         """One optimization run of the study begins."""
 
+    @abc.abstractmethod
     def log_iteration(self, concept: str, optimizer: str, entry: Mapping) -> None:
         """One history entry (``iteration``, ``n_simulations``, ``psi_best``, ``elapsed_s``)."""
 
+    @abc.abstractmethod
     def end_run(self, concept: str, optimizer: str, result: Mapping) -> None:
         """A run ended with its result record."""
 
+    @abc.abstractmethod
     def end_study(self, output_dir: Path, status: str) -> None:
         """The study ended (``status``: ``FINISHED`` or ``FAILED``); log its files."""
+
+
+class NullTracker(AbstractTracker):
+    """``tracking=none``: the run directory is the whole record."""
+
+    def start_study(self, name, config, output_dir):
+        pass
+
+    def start_run(self, concept, optimizer, params):
+        pass
+
+    def log_iteration(self, concept, optimizer, entry):
+        pass
+
+    def end_run(self, concept, optimizer, result):
+        pass
+
+    def end_study(self, output_dir, status):
+        pass
 
 
 def _flatten(d: Mapping, prefix: str = "") -> dict:

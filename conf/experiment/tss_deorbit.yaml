@@ -10,6 +10,6 @@ solver:
   rtol: 1.0e-8                 # offsets from the reference orbit are <= 1e5 m: ~1 mm resolution
   atol: 1.0e-6                 # m and m/s
 analysis:
-  fn: tsopt.tss_study.deorbit
+  fn: tsopt.systems.tss.studies.deorbit
   dt: 1.0
   convergence_horizon: 200.0   # s, rerun with halved tolerances over this window

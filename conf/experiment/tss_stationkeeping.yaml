@@ -10,7 +10,7 @@ solver:
   rtol: 1.0e-8                 # offsets from the reference orbit are <= 1e5 m: ~1 mm resolution
   atol: 1.0e-6                 # m and m/s
 analysis:
-  fn: tsopt.tss_study.stationkeeping
+  fn: tsopt.systems.tss.studies.stationkeeping
   dt: 2.0                      # s, output step (Nyquist ~ 800 W, far above the modes of Table 1)
   convergence_horizon: 600.0   # s, rerun with halved tolerances over this window
   save_every: 5                # trajectory.npz every 10 s

@@ -10,7 +10,7 @@ solver:
   rtol: 1.0e-8                 # offsets from the reference orbit are <= 1e5 m: ~1 mm resolution
   atol: 1.0e-6                 # m and m/s
 analysis:
-  fn: tsopt.tss_study.swing
+  fn: tsopt.systems.tss.studies.swing
   dt: 1.0
   convergence_horizon: 400.0
   save_every: 5

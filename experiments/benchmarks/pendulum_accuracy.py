@@ -34,9 +34,9 @@ import numpy as np
 import torch
 
 from tsopt.criteria import SquaredStateIntegral
+from tsopt.integrate import Solver, simulate
 from tsopt.params import DesignSpace
 from tsopt.sensitivity import value_and_grad
-from tsopt.integrate import Solver, simulate
 from tsopt.systems.pendulum import ElasticPendulum
 
 WRT = ("c", "d", "k")

@@ -41,9 +41,9 @@ import scipy.integrate
 import torch
 
 from tsopt.criteria import SquaredStateIntegral
+from tsopt.integrate import Solver, simulate
 from tsopt.params import DesignSpace
 from tsopt.sensitivity import full_params, value_and_grad
-from tsopt.integrate import Solver, simulate
 from tsopt.systems.pendulum import ElasticPendulum
 
 tsim = importlib.import_module("tsopt.integrate.backends")

@@ -32,9 +32,8 @@ import torch
 from scipy.integrate import solve_ivp
 
 from tsopt.dynamics.gravity import MU_EARTH
-from tsopt.simulate import Solver, simulate
-from tsopt.systems.tss import TetheredSatelliteSystem
-from tsopt.tss_linear import linearize
+from tsopt.integrate import Solver, simulate
+from tsopt.systems.tss import TetheredSatelliteSystem, linearize
 
 SK = dict(L_T=100e3, rho_T=5.76e-3, M_P=500.0, I_P=(47.0, 38.0, 38.0), EA=2.8e5, D=2500.0, longitudinal_m=50.0)
 DEORBIT = dict(L_T=20e3, rho_T=0.3e-3, M_P=170.0, I_P=(17.0, 14.0, 14.0), EA=31548.6, D=2500.0, in_plane_deg=40.0,

@@ -5,7 +5,7 @@ concepts lie in this model, whether the landscape is multimodal, what the paper'
 designs score here, and how the reading of W_ini (section 4.2) and the branch of eq. (42) move
 the optima. Every grid is ONE batched simulation (all designs in one solve).
 
-    python experiments/pendulum/landscape.py [--n 41] [--out experiments/pendulum]
+    python experiments/pendulum/landscape.py [--n 41] [--out experiments/pendulum] [--t-end 100]
 
 Scans, for the default model (W_ini_reading=literal, r0_branch=compressed):
   - k on 4 n + 1 points at Table 3's (c, d) (the controller concept), and a fine k scan around
@@ -49,7 +49,7 @@ def psi_grid(system, criterion, c, d, k, solver):
 
 def _cd_panel(fig, a, cs, ds, Z, title, marks):
     cmap = plt.get_cmap("viridis").copy()
-    cmap.set_bad("0.85")  # failed designs (psi NaN: the length collapsed below r_min)
+    cmap = cmap.with_extremes(bad="0.85")  # failed designs (psi NaN: the length collapsed below r_min)
     with np.errstate(invalid="ignore", divide="ignore"):
         m = a.pcolormesh(cs, ds, np.ma.masked_invalid(np.log10(Z.T)), shading="auto", cmap=cmap)
     if np.isnan(Z).any():
@@ -70,6 +70,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=41, help="grid points per axis (>= 3)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent)
+    ap.add_argument("--t-end", type=float, default=100.0, help="horizon of psi (s); the paper's is 100")
     args = ap.parse_args(argv)
     if args.n < 3:
         ap.error(f"--n={args.n}: need at least 3 grid points per axis")
@@ -83,16 +84,16 @@ def main(argv=None) -> None:
     ds = np.geomspace(0.1, 10, n)
     d_line = np.linspace(0.1, 0.3, 8 * n + 1)
     C, D = np.meshgrid(cs, ds, indexing="ij")
-    lines = ["# Landscape of psi = int_0^100 theta^2 dt (rad^2 s)", "",
+    lines = [f"# Landscape of psi = int_0^{args.t_end:g} theta^2 dt (rad^2 s)", "",
              f"Grids: k on {len(ks)} points in [-4, 4] and {len(k_fine)} in [-1.6, 0]; (c, d) on {n} x {n} points "
              f"(c in [10, 40], d log-spaced in [0.1, 10]); d on {len(d_line)} points in [0.1, 0.3] at c = 40, k = 4. "
              f"scipy DOP853 rtol 1e-9. Command: `python experiments/pendulum/landscape.py`"
-             + ("" if n == 41 else f" --n {n}") + ".", ""]
+             + ("" if n == 41 else f" --n {n}") + ("" if args.t_end == 100.0 else f" --t-end {args.t_end:g}") + ".", ""]
     data = {}
     fig, ax = plt.subplots(2, 3, figsize=(16, 9))
     fig2, ax2 = plt.subplots(len(MODELS) - 1, 2, figsize=(11, 4.2 * (len(MODELS) - 1)), squeeze=False)
     for row, (reading, branch) in enumerate(MODELS):
-        system = tsopt.ElasticPendulum(W_ini_reading=reading, r0_branch=branch)
+        system = tsopt.ElasticPendulum(W_ini_reading=reading, r0_branch=branch, t_end=args.t_end)
         tag = f"{reading}_{branch}"
         r0 = system.initial_state(system.prepare(system.values()))[0, 1].item()
         t0 = time.perf_counter()

@@ -16,9 +16,15 @@ from pathlib import Path
 
 import torch
 
-from tsopt.systems.tss import TetheredSatelliteSystem
-from tsopt.tss_linear import MODE_KEYS, analytic_longitudinal, analytic_transversal, modes
-from tsopt.tss_study import TABLE1_MODI, TABLE1_PAPER
+from tsopt.systems.tss import (
+    MODE_KEYS,
+    TABLE1_MODI,
+    TABLE1_PAPER,
+    TetheredSatelliteSystem,
+    analytic_longitudinal,
+    analytic_transversal,
+    modes,
+)
 
 HERE = Path(__file__).resolve().parent
 SK = dict(L_T=100e3, rho_T=5.76e-3, M_P=500.0, I_P=(47.0, 38.0, 38.0), EA=2.8e5, D=2500.0)  # eq. (26)

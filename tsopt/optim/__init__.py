@@ -11,11 +11,11 @@ from tsopt.optim.optimizers import (
     minimize_lockstep,
     register_optimizer,
 )
-from tsopt.optim.problem import DEFAULT_FAILURE_PENALTY, DesignProblem, evaluate_many
+from tsopt.optim.problem import DEFAULT_FAILURE_PENALTY, DesignProblem, evaluate_many, psi_at_many
 from tsopt.optim.result import OptimizationResult
 
 __all__ = [
     "AbstractOptimizer", "CMAES", "CMAESRun", "DEFAULT_FAILURE_PENALTY", "DesignProblem", "LBFGSB",
-    "OPTIMIZERS", "OptimizationResult", "SLSQP", "evaluate_many", "get_optimizer", "minimize_lockstep",
+    "OPTIMIZERS", "OptimizationResult", "SLSQP", "evaluate_many", "get_optimizer", "minimize_lockstep", "psi_at_many",
     "register_optimizer",
 ]

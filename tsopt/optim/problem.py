@@ -11,9 +11,9 @@ import torch
 
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
+from tsopt.integrate import Solver, simulate
 from tsopt.params import DesignSpace
 from tsopt.sensitivity import Evaluation, check_sensitivity, full_params, value_and_grad
-from tsopt.integrate import Solver, simulate
 
 log = logging.getLogger("tsopt")
 
@@ -134,6 +134,14 @@ def merge_params(problems: Sequence[DesignProblem], Us: Sequence) -> tuple[dict[
     sizes = [len(U) for U in Us]
     merged = {k: torch.cat([part[k].expand(n) for part, n in zip(parts, sizes)]) for k in parts[0]}
     return merged, sizes
+
+
+def psi_at_many(problems: Sequence[DesignProblem], xs: Sequence, solver: Solver) -> list[float]:
+    """psi of one scaled design per problem with another solver (e.g. a tight re-evaluation),
+    all in one batched solve; not counted. The problems must share system and criterion."""
+    merged, _ = merge_params(problems, [np.asarray(x, dtype=np.float64)[None] for x in xs])
+    tr = simulate(problems[0].system, problems[0].criterion, merged, solver=solver)
+    return [float(v) for v in tr.psi]
 
 
 def evaluate_many(problems: Sequence[DesignProblem], Us: Sequence) -> list[np.ndarray]:

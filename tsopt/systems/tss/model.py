@@ -20,105 +20,34 @@ at most the tether length (``1e5 m``), so the same ``rtol`` resolves ~1 mm every
 station itself (offset ~0) to ``atol``. ``reference_offset=False`` gives the plain absolute state
 for comparison (``experiments/tss/README.md``: convergence study).
 
-State layout (per design), ``N = n + 2`` nodes in the order S, particles 1..n, P::
-
-    [xi (N, 3) | xi' (N, 3) | q_S (4) | q_P (4) | w_S (3) | w_P (3) | filter (4)]
-
-``xi`` are centre-of-mass offsets (m), ``q`` quaternions body -> inertial (scalar first), ``w``
-body angular velocities (rad/s), and the filter states are the PT1-filtered first-link stretch
-(m), its rate (m/s), the in-plane tether angle at the station (rad) and its rate (rad/s);
-with ``control="none"`` nothing reads them and they are not integrated (they keep their start).
+State layout: :mod:`tsopt.systems.tss.kinematics`; the filter states are the PT1-filtered
+first-link stretch (m), its rate (m/s), the in-plane tether angle at the station (rad) and its
+rate (rad/s); with ``control="none"`` nothing reads them and they are not integrated (they keep
+their start).
 
 Body frames: x along the tether attachment axis (at equilibrium the local vertical, pointing
 away from the Earth), y along-track, z orbit normal; the orbit lies in the inertial x-y plane.
 
-Scenarios (section 3.3): the quasi-static equilibrium of the system rotating rigidly with the
-orbit (:meth:`TetheredSatelliteSystem.equilibrium`, solved, not guessed), then the straight
-tether rotated rigidly about the station attachment by ``in_plane_deg`` (towards +along-track)
-and ``out_of_plane_deg`` (towards +orbit normal), and a longitudinal displacement
-``longitudinal_m`` of the payload with the particles displaced in proportion to their distance
-from the station (the quasi-static shape of the first longitudinal mode). Velocities are the
-rigid rotation of the equilibrium, so the start is at rest in the orbital frame.
+Scenarios (section 3.3): :mod:`tsopt.systems.tss.scenario`.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
 
-from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem, Params, namespace
 from tsopt.dynamics.control import pt1_rate, winch_force
 from tsopt.dynamics.gravity import MU_EARTH, R_EARTH, gravity_gradient_body, point_gravity, point_potential
-from tsopt.dynamics.rigid_body import (
-    cardan_xyz,
-    cross,
-    euler_rate,
-    quat_from_axis_angle,
-    quat_mul,
-    quat_rate,
-    quat_to_matrix,
-    rotate,
-    rotate_transposed,
-)
+from tsopt.dynamics.rigid_body import cardan_xyz, cross, euler_rate, quat_rate, rotate, rotate_transposed
 from tsopt.dynamics.tether import chain_forces, elastic_energy, element_parameters, link_geometry, link_tension
-from tsopt.params import BoundedParameter
-
-ParamLike = float | Mapping[str, float]
-
-#: Control laws and the gains each frees: eqs. (23), (24), (25) and their sum.
-CONTROL_LAWS: dict[str, tuple[str, ...]] = {
-    "none": (),
-    "longitudinal": ("k1", "k2"),
-    "lateral": ("k3", "k4"),
-    "nonlinear": ("k5",),
-    "sum": ("k1", "k2", "k3", "k4", "k5"),
-}
-GAINS = ("k1", "k2", "k3", "k4", "k5")
-GAIN_UNITS = {"k1": "N/m", "k2": "N s/m", "k3": "N/rad", "k4": "N s/rad", "k5": "N s^2/rad^2"}
-#: Default design-parameter bounds (value, lower, upper); configs override them.
-DEFAULTS = {
-    "EA": dict(value=2.8e5, lower=1.0e4, upper=1.0e6),  # N
-    "D": dict(value=2500.0, lower=0.0, upper=2.0e4),  # N s
-    "a_P": dict(value=0.4, lower=0.05, upper=1.0),  # m
-    "k1": dict(value=0.0, lower=-1.0e3, upper=1.0e4),
-    "k2": dict(value=0.0, lower=0.0, upper=1.0e6),
-    "k3": dict(value=0.0, lower=-1.0e3, upper=1.0e3),
-    "k4": dict(value=0.0, lower=-1.0e5, upper=1.0e5),
-    "k5": dict(value=0.0, lower=-1.0e8, upper=1.0e8),
-}
-EQUILIBRIUM_SWEEPS = 12  # contraction ~3 W^2 m_total L / EA ~ 1e-3 per sweep: 12 reach rounding
-
-
-def _param(spec: ParamLike, name: str, **meta) -> BoundedParameter:
-    default = DEFAULTS[name]
-    if isinstance(spec, Mapping):
-        unknown = set(spec) - {"value", "lower", "upper"}
-        if unknown:
-            raise ValueError(f"tss design parameter '{name}': unknown key(s) {sorted(unknown)}; allowed: value, lower, upper")
-        merged = {**default, **spec}
-    else:
-        merged = {**default, "value": float(spec)}
-    return BoundedParameter(float(merged["value"]), float(merged["lower"]), float(merged["upper"]), name=name, **meta)
-
-
-def _positive(name: str, value: float) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"tss: {name}={value} must be a finite number > 0")
-    return value
-
-
-def _vec3(name: str, value: Sequence[float], positive: bool = False) -> tuple[float, float, float]:
-    v = tuple(float(a) for a in value)
-    if len(v) != 3 or not all(math.isfinite(a) for a in v) or (positive and min(v) <= 0):
-        raise ValueError(f"tss: {name}={list(value)} must be 3 finite numbers" + (" > 0" if positive else ""))
-    if positive and not (v[0] + v[1] >= v[2] and v[1] + v[2] >= v[0] and v[0] + v[2] >= v[1]):
-        raise ValueError(f"tss: principal moments {name}={list(v)} violate the triangle inequality of a rigid body")
-    return v
+from tsopt.params import make_parameter, positive
+from tsopt.systems.tss.kinematics import Kinematics
+from tsopt.systems.tss.parameters import CONTROL_LAWS, DEFAULTS, GAIN_UNITS, GAINS, ParamLike, spec_value, vec3
+from tsopt.systems.tss.scenario import equilibrium, expand_batch, start_state
 
 
 class TetheredSatelliteSystem(AbstractSystem):
@@ -135,7 +64,8 @@ class TetheredSatelliteSystem(AbstractSystem):
         L_T: unstretched tether length (m). rho_T: linear density (kg/m).
         EA: axial stiffness (N), D: damping constant (N s), a_P: attachment offset of the
             tether on the payload, along its body x-axis towards the station (m): structural
-            design parameters, each a number or ``{value, lower, upper}``.
+            design parameters, each a number or ``{value, lower, upper}`` (defaults:
+            :data:`tsopt.systems.tss.parameters.DEFAULTS`).
         control: winch law, one of ``CONTROL_LAWS``; its gains ``k1..k5`` are control design
             parameters (the gains of inactive laws are zero and not design variables).
         k1..k5: gains, numbers or ``{value, lower, upper}`` (units in ``GAIN_UNITS``).
@@ -165,15 +95,15 @@ class TetheredSatelliteSystem(AbstractSystem):
         I_P: Sequence[float] = (17.0, 14.0, 14.0),
         L_T: float = 20.0e3,
         rho_T: float = 0.3e-3,
-        EA: ParamLike = 31548.6,
-        D: ParamLike = 2500.0,
-        a_P: ParamLike = 0.4,
+        EA: ParamLike = DEFAULTS["EA"]["value"],
+        D: ParamLike = DEFAULTS["D"]["value"],
+        a_P: ParamLike = DEFAULTS["a_P"]["value"],
         control: str = "none",
-        k1: ParamLike = 0.0,
-        k2: ParamLike = 0.0,
-        k3: ParamLike = 0.0,
-        k4: ParamLike = 0.0,
-        k5: ParamLike = 0.0,
+        k1: ParamLike = DEFAULTS["k1"]["value"],
+        k2: ParamLike = DEFAULTS["k2"]["value"],
+        k3: ParamLike = DEFAULTS["k3"]["value"],
+        k4: ParamLike = DEFAULTS["k4"]["value"],
+        k5: ParamLike = DEFAULTS["k5"]["value"],
         pt1: bool = True,
         omega_E: float = 1.0,
         slack: bool = False,
@@ -191,44 +121,47 @@ class TetheredSatelliteSystem(AbstractSystem):
         if control not in CONTROL_LAWS:
             raise ValueError(f"tss: control='{control}' is unknown; allowed: {list(CONTROL_LAWS)}")
         self.n = int(n)
-        self.mu = _positive("mu", mu)
-        self.R0 = R_EARTH + _positive("altitude", altitude)  # m, station radius at t = 0
+        self.mu = positive("tss", "mu", mu)
+        self.R0 = R_EARTH + positive("tss", "altitude", altitude)  # m, station radius at t = 0
         self.W = math.sqrt(self.mu / self.R0**3)  # rad/s, reference orbit rate
-        self.M_S, self.M_P = _positive("M_S", M_S), _positive("M_P", M_P)  # kg
-        self.I_S, self.I_P = _vec3("I_S", I_S, True), _vec3("I_P", I_P, True)  # kg m^2
+        self.M_S, self.M_P = positive("tss", "M_S", M_S), positive("tss", "M_P", M_P)  # kg
+        self.I_S, self.I_P = vec3("I_S", I_S, True), vec3("I_P", I_P, True)  # kg m^2
         self.h_S = float(h_S)  # m
-        self.L_T, self.rho_T = _positive("L_T", L_T), _positive("rho_T", rho_T)  # m, kg/m
+        self.L_T, self.rho_T = positive("tss", "L_T", L_T), positive("tss", "rho_T", rho_T)  # m, kg/m
         self.control, self.pt1, self.slack = control, bool(pt1), bool(slack)
-        self.omega_E = _positive("omega_E", omega_E)  # 1/s
-        self.in_plane = math.radians(float(in_plane_deg))
-        self.out_of_plane = math.radians(float(out_of_plane_deg))
+        self.omega_E = positive("tss", "omega_E", omega_E)  # 1/s
+        self.in_plane = math.radians(float(in_plane_deg))  # rad
+        self.out_of_plane = math.radians(float(out_of_plane_deg))  # rad
         self.longitudinal = float(longitudinal_m)  # m
-        self.payload_spin = _vec3("payload_spin", payload_spin)
-        self.t_end = _positive("t_end", t_end)
+        self.payload_spin = vec3("payload_spin", payload_spin)  # rad/s
+        self.t_end = positive("tss", "t_end", t_end)
         self.reference_offset = bool(reference_offset)
-        self.max_strain = _positive("max_strain", max_strain)
-        self.EA = _param(EA, "EA", unit="N", group="structural")
-        self.D = _param(D, "D", unit="N s", group="structural")
-        self.a_P = _param(a_P, "a_P", unit="m", group="structural")
+        self.max_strain = positive("tss", "max_strain", max_strain)
+        self.EA = make_parameter(EA, DEFAULTS["EA"], name="EA", unit="N", group="structural")
+        self.D = make_parameter(D, DEFAULTS["D"], name="D", unit="N s", group="structural")
+        self.a_P = make_parameter(a_P, DEFAULTS["a_P"], name="a_P", unit="m", group="structural")
         gains = {"k1": k1, "k2": k2, "k3": k3, "k4": k4, "k5": k5}
         self._fixed_gains = {}
-        for k in GAINS:
-            if k in CONTROL_LAWS[control]:
-                setattr(self, k, _param(gains[k], k, unit=GAIN_UNITS[k], group="control"))
+        for gain in GAINS:
+            if gain in CONTROL_LAWS[control]:
+                setattr(self, gain, make_parameter(gains[gain], DEFAULTS[gain], name=gain, unit=GAIN_UNITS[gain], group="control"))
             else:
-                v = gains[k]["value"] if isinstance(gains[k], Mapping) else float(gains[k])
-                if v != 0.0:
-                    raise ValueError(f"tss: gain {k}={v} is not used by control='{control}'; set it to 0 or pick a law using it")
-                self._fixed_gains[k] = 0.0
+                value = spec_value(gains[gain])
+                if value != 0.0:
+                    raise ValueError(
+                        f"tss: gain {gain}={value} is not used by control='{control}'; set it to 0 or pick a law using it"
+                    )
+                self._fixed_gains[gain] = 0.0
         m, _, _, l0 = element_parameters(self.rho_T, 1.0, 1.0, self.L_T, self.n)
         self.m, self.l0 = float(m), float(l0)  # kg, m: particle mass and link rest length
         N = self.n + 2
         self.N = N
+        self.kinematics = Kinematics(N=N, R0=self.R0, W=self.W, h_S=self.h_S, reference_offset=self.reference_offset)
         inv_m = np.array([1.0 / self.M_S] + [1.0 / self.m] * self.n + [1.0 / self.M_P])[:, None]  # 1/kg
         I2 = np.array([self.I_S, self.I_P])  # kg m^2, (2, 3)
-        inv_M = np.array([[1.0 / self.M_S], [1.0 / self.M_P]])
-        self._np = {"inv_m": inv_m, "I": I2, "inv_M": inv_M}
-        self._torch = {k: torch.tensor(v, dtype=torch.float64) for k, v in self._np.items()}
+        inv_M = np.array([[1.0 / self.M_S], [1.0 / self.M_P]])  # 1/kg
+        self._consts_np = {"inv_m": inv_m, "I": I2, "inv_M": inv_M}
+        self._consts_torch = {key: torch.tensor(v, dtype=torch.float64) for key, v in self._consts_np.items()}
         names = []
         for comps in (("x", "y", "z"), ("vx", "vy", "vz")):
             for i in range(N):
@@ -238,75 +171,29 @@ class TetheredSatelliteSystem(AbstractSystem):
         names += [f"S_w{c}" for c in "xyz"] + [f"P_w{c}" for c in "xyz"]
         names += ["f_stretch", "f_stretch_rate", "f_theta", "f_theta_rate"]
         self.state_names = tuple(names)
-        self.i_v, self.i_q, self.i_w, self.i_f = 3 * N, 6 * N, 6 * N + 8, 6 * N + 14
+        kin = self.kinematics
+        self.i_v, self.i_q, self.i_w, self.i_f = kin.i_v, kin.i_q, kin.i_w, kin.i_f
 
     # -- parameters -----------------------------------------------------------------------
     def prepare(self, p: Params) -> dict[str, torch.Tensor]:
         EA, D = p["EA"], p["D"]
         _, c, d, _ = element_parameters(self.rho_T, EA, D, self.L_T, self.n)  # eqs. (9)-(12)
         out = {"EA": EA, "D": D, "a_P": p["a_P"], "c": c, "d": d}
-        for k in GAINS:
-            out[k] = p[k] if k in p else torch.zeros((), dtype=torch.float64, device=EA.device)
+        for gain in GAINS:
+            out[gain] = p[gain] if gain in p else torch.zeros((), dtype=torch.float64, device=EA.device)
         return out
 
-    # -- reference orbit ------------------------------------------------------------------
-    def _reference(self, t, xp):
-        """``(cos W t, sin W t)`` and the scale of the offset (1, or 0 for absolute states)."""
-        if xp is torch and not torch.is_tensor(t):
-            t = torch.tensor(float(t), dtype=torch.float64)
-        if xp is np:
-            t = float(t)
-        wt = self.W * t
-        return xp.cos(wt), xp.sin(wt)
-
-    def _ref_vectors(self, t, xp, cs=None):
-        """Position (m) and velocity (m/s) of the reference orbit at ``t``, each ``(3,)``."""
-        co, si = self._reference(t, xp) if cs is None else cs
-        zero = 0.0 * co
-        Xref = xp.stack([self.R0 * co, self.R0 * si, zero], axis=-1)
-        Vref = xp.stack([-self.R0 * self.W * si, self.R0 * self.W * co, zero], axis=-1)
-        return Xref, Vref
-
+    # -- geometry (see tsopt.systems.tss.kinematics) --------------------------------------
     def absolute(self, t, x):
-        """Absolute positions and velocities of the ``N`` centres of mass ``(B, N, 3)`` each.
+        """Absolute positions and velocities of the ``N`` centres of mass ``(B, N, 3)`` each (scalar ``t``)."""
+        return self.kinematics.absolute(t, x)
 
-        ``t`` is a scalar; for a trajectory use :meth:`absolute_trajectory`.
-        """
-        xp = namespace(x)
-        B, N = x.shape[0], self.N
-        r = x[:, : 3 * N].reshape(B, N, 3)
-        v = x[:, 3 * N : 6 * N].reshape(B, N, 3)
-        if not self.reference_offset:
-            return r, v
-        Xref, Vref = self._ref_vectors(t, xp)
-        return r + Xref, v + Vref
+    def links(self, t, x, p):
+        """Link vectors ``(B, n+1, 3)``, lengths and length rates ``(B, n+1)`` (m, m/s)."""
+        d, L, Ldot, _ = self.kinematics.links(x, p["a_P"])
+        return d, L, Ldot
 
     # -- equations of motion --------------------------------------------------------------
-    # The two rigid bodies are processed together along an axis of length 2 (S, P): one set of
-    # array operations for both halves the eager-op count of the hot loop.
-    def _bodies(self, x):
-        B = x.shape[0]
-        q = x[:, self.i_q : self.i_q + 8].reshape(B, 2, 4)
-        w = x[:, self.i_w : self.i_w + 6].reshape(B, 2, 3)
-        return q, quat_to_matrix(q), w
-
-    def _offsets(self, aP, xp):
-        """Attachment offsets along the body x-axes: ``(-h_S, a_P)``, ``(2,)`` or ``(B, 2)``."""
-        return xp.stack([0.0 * aP - self.h_S, aP], axis=-1)
-
-    def _nodes(self, r, v, R, w, off):
-        """Chain nodes: station attachment, particles, payload attachment (offset frame)."""
-        xp = namespace(r)
-        # Attachment offset b = (a, 0, 0) in the body frame: R b = a R[:, :, 0]; the attachment
-        # velocity adds R (w x b) = a (w3 R[:, :, 1] - w2 R[:, :, 2]).
-        o = off[..., None]
-        ends = slice(None, None, self.N - 1)  # nodes 0 and N-1: the two bodies
-        att_pos = r[:, ends] + o * R[..., :, 0]
-        att_vel = v[:, ends] + o * (w[..., 2:3] * R[..., :, 1] - w[..., 1:2] * R[..., :, 2])
-        nodes = xp.concatenate([att_pos[:, :1], r[:, 1:-1], att_pos[:, 1:]], axis=1)
-        nodes_vel = xp.concatenate([att_vel[:, :1], v[:, 1:-1], att_vel[:, 1:]], axis=1)
-        return nodes, nodes_vel
-
     def _signals(self, cs, d0, dv0, L0, Ldot0, xp):
         """Sensor signals: first-link stretch and rate, in-plane tether angle and rate (eq. 24).
 
@@ -324,28 +211,25 @@ class TetheredSatelliteSystem(AbstractSystem):
         return xp.stack([L0 - self.l0, Ldot0, theta, theta_dot], axis=-1)
 
     def _consts(self, xp, x):
+        """Inverse masses and body inertias as numpy or torch arrays on ``x``'s device."""
         if xp is np:
-            return self._np
-        if self._torch["I"].device != x.device:
-            self._torch = {k: v.to(x.device) for k, v in self._torch.items()}
-        return self._torch
-
-    def _split(self, x):
-        B, N = x.shape[0], self.N
-        return x[:, : 3 * N].reshape(B, N, 3), x[:, 3 * N : 6 * N].reshape(B, N, 3)
+            return self._consts_np
+        if self._consts_torch["I"].device != x.device:
+            self._consts_torch = {key: v.to(x.device) for key, v in self._consts_torch.items()}
+        return self._consts_torch
 
     def rhs(self, t, x, p):
         xp = namespace(x)
-        k = self._consts(xp, x)
+        kin = self.kinematics
+        consts = self._consts(xp, x)
         B, N = x.shape[0], self.N
-        r, v = self._split(x)
-        q, R, w = self._bodies(x)
-        aP = p["a_P"]
-        off = self._offsets(aP, xp)  # (2,) or (B, 2)
-        nodes, nodes_vel = self._nodes(r, v, R, w, off)
+        r, v = kin.split(x)
+        q, R, omega_body = kin.bodies(x)
+        off = kin.attachment_offsets(p["a_P"], xp)  # (2,) or (B, 2)
+        nodes, nodes_vel = kin.nodes(r, v, R, omega_body, off)
         d, L, Ldot = link_geometry(nodes, nodes_vel)
         T = link_tension(L, Ldot, p["c"], p["d"], self.l0, self.slack)  # eqs. (20)-(21)
-        cs = self._reference(t, xp)
+        cs = kin.reference_phase(t, xp)
         filt = x[:, self.i_f : self.i_f + 4]
         if self.control == "none":  # nothing reads the sensors: the filter states stay constant
             dfilt = 0.0 * filt
@@ -359,16 +243,16 @@ class TetheredSatelliteSystem(AbstractSystem):
             T = xp.concatenate([T[:, :1] + F_act[:, None], T[:, 1:]], axis=1)
         F = chain_forces(d, L, T)  # eq. (18) without gravity
         if self.reference_offset:
-            Xref, _ = self._ref_vectors(t, xp, cs)
+            Xref, _ = kin.reference_orbit(t, xp, cs)
             R_abs = r + Xref
         else:
             R_abs = r
         g = point_gravity(R_abs, self.mu)  # eq. (19)
         ends = slice(None, None, N - 1)
         Fatt = F[:, ends]  # (B, 2, 3) attachment forces on S and P
-        tau, F2 = gravity_gradient_body(rotate_transposed(R, R_abs[:, ends]), k["I"], self.mu, potential=False)
-        acc = g + F * k["inv_m"]
-        F2w = rotate(R, F2) * k["inv_M"]
+        tau, F2 = gravity_gradient_body(rotate_transposed(R, R_abs[:, ends]), consts["I"], self.mu, potential=False)
+        acc = g + F * consts["inv_m"]
+        F2w = rotate(R, F2) * consts["inv_M"]
         acc = xp.concatenate([acc[:, :1] + F2w[:, :1], acc[:, 1:-1], acc[:, -1:] + F2w[:, 1:]], axis=1)
         if self.reference_offset:  # minus the reference orbit's acceleration -W^2 X_ref
             acc = acc + (self.W * self.W) * Xref
@@ -377,8 +261,8 @@ class TetheredSatelliteSystem(AbstractSystem):
         Fb = rotate_transposed(R, Fatt)
         tau = tau + xp.stack([0.0 * Fb[..., 0], -off * Fb[..., 2], off * Fb[..., 1]], axis=-1)
         parts = [
-            v.reshape(B, 3 * N), acc.reshape(B, 3 * N), quat_rate(q, w).reshape(B, 8),
-            euler_rate(k["I"], w, tau).reshape(B, 6), dfilt,
+            v.reshape(B, 3 * N), acc.reshape(B, 3 * N), quat_rate(q, omega_body).reshape(B, 8),
+            euler_rate(consts["I"], omega_body, tau).reshape(B, 6), dfilt,
         ]
         return xp.concatenate(parts, axis=-1)
 
@@ -393,122 +277,31 @@ class TetheredSatelliteSystem(AbstractSystem):
         ok = (L2 < lim).all(-1) if xp is torch else np.all(L2 < lim, axis=-1)
         return ok
 
-    # -- the quasi-static equilibrium -----------------------------------------------------
+    # -- scenario (see tsopt.systems.tss.scenario) ----------------------------------------
     def equilibrium(self, p: Params) -> dict[str, torch.Tensor]:
-        """Quasi-static equilibrium: the system rotating rigidly on a radial line, eq. (22).
-
-        Unknowns: the radial positions of the particles and the payload and the common
-        angular rate ``w_e``; the station's centre of mass stays at ``R0``. Each node balances
-        gravity minus the centripetal force ``mu/r^2 - w_e^2 r`` (the gravity-gradient excess)
-        against the link tensions; the station's balance fixes ``w_e``; the bodies' second-order
-        gravity forces are included. Solved by sweeps (tensions bottom-up, then ``w_e``, then
-        positions top-down), a contraction of ratio ~``3 w^2 m_total L_T / EA`` (~1e-3),
-        ``EQUILIBRIUM_SWEEPS`` times: differentiable and complex-analytic, so gradients (and
-        complex-step tangents) see how the start moves with ``EA`` and the gains.
-
-        Returns:
-            ``rho`` (B, N) radial offsets from ``R0`` of the centres of mass (m), ``T`` (B, n+1)
-            link tensions (N), ``w`` (B,) the angular rate (rad/s), ``stretch`` (B, n+1).
-        """
-        c, k1, aP = p["c"], p["k1"], p["a_P"]
-        B = _batch(p)
-        ref = c
-        c = _expand(c, B)
-        k1 = _expand(k1, B).to(c.dtype)
-        aP = _expand(aP, B).to(c.dtype)
-        n, mu, R0, l0, m = self.n, self.mu, self.R0, self.l0, self.m
-        cw = torch.cat([(c + k1)[:, None], c[:, None].expand(B, n)], dim=1)  # link stiffness incl. k1
-        idx = torch.arange(1, n + 2, dtype=torch.float64, device=ref.device)
-        top = -self.h_S  # offset of the station attachment
-        rho_att = top - idx * l0  # unstretched node offsets: particles 1..n, payload attachment
-        rho_att = rho_att.to(c.dtype).expand(B, n + 1)
-        w2 = torch.full((B,), mu / R0**3, dtype=c.dtype, device=ref.device)
-        IS, IP = self.I_S, self.I_P
-        for _ in range(EQUILIBRIUM_SWEEPS):
-            r_part = R0 + rho_att[:, :n]
-            rP = R0 + rho_att[:, n] - aP
-            g_part = mu / (r_part * r_part) - w2[:, None] * r_part  # inward excess (m/s^2)
-            F2P = -1.5 * mu * (IP[1] + IP[2] - 2.0 * IP[0]) / rP**4  # radial, outward positive
-            T_n = self.M_P * (mu / (rP * rP) - w2 * rP) - F2P
-            # T_{i-1} = T_i + m g_i: reversed cumulative sum
-            acc = torch.flip(torch.cumsum(torch.flip(m * g_part, [1]), 1), [1])
-            T = torch.cat([T_n[:, None] + acc, T_n[:, None]], dim=1)  # links 0..n
-            F2S = -1.5 * mu * (IS[1] + IS[2] - 2.0 * IS[0]) / R0**4
-            w2 = (mu / R0**2 + (T[:, 0] - F2S) / self.M_S) / R0
-            stretch = T / cw
-            rho_att = top - torch.cumsum(l0 + stretch, dim=1)
-        rho = torch.cat([torch.zeros_like(rho_att[:, :1]), rho_att[:, :n], (rho_att[:, n] - aP)[:, None]], dim=1)
-        return {"rho": rho, "T": T, "w": torch.sqrt(w2), "stretch": stretch, "attach_P": rho_att[:, n]}
-
-    def _offset_rotation(self) -> np.ndarray:
-        """Quaternion of the rigid rotation of the straight tether (scenario offsets)."""
-        q_ip = quat_from_axis_angle([0.0, 0.0, 1.0], -self.in_plane)  # -x -> (-cos, sin, 0)
-        u_ip = np.array([-math.cos(self.in_plane), math.sin(self.in_plane), 0.0])
-        axis = np.cross(u_ip, [0.0, 0.0, 1.0])
-        q_op = quat_from_axis_angle(axis, self.out_of_plane)
-        return quat_mul(q_op, q_ip)
+        """Quasi-static equilibrium, eq. (22): :func:`tsopt.systems.tss.scenario.equilibrium`."""
+        return equilibrium(self, p)
 
     def initial_state(self, p: Params) -> torch.Tensor:
-        eq = self.equilibrium(p)
-        rho, w = eq["rho"], eq["w"]
-        B, N = rho.shape[0], self.N
-        dt = rho.dtype
-        dev = rho.device
-        q_off = self._offset_rotation()
-        R_off = quat_to_matrix(q_off)
-        u = torch.tensor(R_off @ np.array([-1.0, 0.0, 0.0]), dtype=torch.float64, device=dev)  # tether direction
-        # distance along the tether from the station attachment, then the longitudinal field
-        s = (-self.h_S) - rho[:, 1:]  # (B, n+1) particles and payload CM
-        s_att = (-self.h_S) - eq["attach_P"]
-        s = s * (1.0 + self.longitudinal / s_att[:, None])
-        base = torch.tensor([-self.h_S, 0.0, 0.0], dtype=torch.float64, device=dev)
-        pos_t = base + s[..., None] * u  # (B, n+1, 3)
-        pos = torch.cat([torch.zeros(B, 1, 3, dtype=dt, device=dev), pos_t.to(dt)], dim=1)  # offsets from (R0, 0, 0)
-        # rigid rotation at w about z: V = w z x X_abs, minus the reference velocity (0, R0 W, 0)
-        wc = w[:, None]
-        vel = torch.stack(
-            [-wc * pos[..., 1], wc * pos[..., 0] + self.R0 * (w - self.W)[:, None], 0.0 * pos[..., 2]], dim=-1
-        )
-        if not self.reference_offset:
-            pos = pos + torch.tensor([self.R0, 0.0, 0.0], dtype=torch.float64, device=dev)
-            vel = vel + torch.tensor([0.0, self.R0 * self.W, 0.0], dtype=torch.float64, device=dev)
-        qS = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64, device=dev).expand(B, 4)
-        qP = torch.tensor(q_off, dtype=torch.float64, device=dev).expand(B, 4)
-        zero = torch.zeros_like(w)
-        wS = torch.stack([zero, zero, w], dim=-1)
-        # payload body rate: the orbital rate about the inertial z in body components, plus spin
-        zb = torch.tensor(R_off.T @ np.array([0.0, 0.0, 1.0]), dtype=torch.float64, device=dev)
-        wP = w[:, None] * zb + torch.tensor(self.payload_spin, dtype=torch.float64, device=dev)
-        filt = torch.zeros(B, 4, dtype=dt, device=dev)  # set below to the signals of x0
-        parts = [pos.reshape(B, 3 * N), vel.reshape(B, 3 * N), qS.to(dt), qP.to(dt), wS, wP.to(dt), filt]
-        x0 = torch.cat([t.to(dt) for t in parts], dim=-1)
-        # exact filter start: the signals of x0 itself
-        x0 = self._filter_start(x0, p)
-        return x0
+        """The scenario's start: the equilibrium moved by this model's offsets, filter at rest."""
+        x0 = start_state(self, p, self.in_plane, self.out_of_plane, self.longitudinal, self.payload_spin)
+        return self._filter_start(x0, p)
+
+    def equilibrium_state(self, p: Params) -> torch.Tensor:
+        """The equilibrium itself as a state (no scenario offsets), filter at rest: the fixed
+        point of :mod:`tsopt.systems.tss.linear`."""
+        return self._filter_start(start_state(self, p), p)
 
     def _filter_start(self, x0, p):
         """Set the filter states to the sensor signals of the initial state (filter at rest)."""
         B = x0.shape[0]
-        aP = _expand(p["a_P"], B).to(x0.dtype)
-        d, L, Ldot, nodes_vel = self._links(x0, aP)
-        cs = self._reference(torch.tensor(0.0, dtype=torch.float64), torch)
+        a_P = expand_batch(p["a_P"], B).to(x0.dtype)
+        d, L, Ldot, nodes_vel = self.kinematics.links(x0, a_P)
+        cs = self.kinematics.reference_phase(torch.tensor(0.0, dtype=torch.float64), torch)
         sig = self._signals(cs, d[:, 0], nodes_vel[:, 1] - nodes_vel[:, 0], L[:, 0], Ldot[:, 0], torch)
         return torch.cat([x0[:, : self.i_f], sig.to(x0.dtype)], dim=-1)
 
     # -- diagnostics ----------------------------------------------------------------------
-    def _links(self, x, aP):
-        xp = namespace(x)
-        r, v = self._split(x)
-        q, R, w = self._bodies(x)
-        nodes, nodes_vel = self._nodes(r, v, R, w, self._offsets(aP, xp))
-        d, L, Ldot = link_geometry(nodes, nodes_vel)
-        return d, L, Ldot, nodes_vel
-
-    def links(self, t, x, p):
-        """Link vectors ``(B, n+1, 3)``, lengths and length rates ``(B, n+1)`` (m, m/s)."""
-        d, L, Ldot, _ = self._links(x, p["a_P"])
-        return d, L, Ldot
-
     def invariants(self, t, x, p):
         """Total energy (J) ``(B,)`` and angular momentum about the Earth's centre ``(B, 3)`` (kg m^2/s).
 
@@ -517,18 +310,18 @@ class TetheredSatelliteSystem(AbstractSystem):
         Totals are ~1e13 J and ~1e16 kg m^2/s; float64 resolves them to ~1e-3 J and ~1 kg m^2/s.
         """
         xp = namespace(x)
-        k = self._consts(xp, x)
-        q, R, w = self._bodies(x)
+        consts = self._consts(xp, x)
+        q, R, omega_body = self.kinematics.bodies(x)
         R_abs, V_abs = self.absolute(t, x)
-        mass = 1.0 / k["inv_m"][:, 0]
-        kin = 0.5 * (mass * (V_abs * V_abs).sum(-1)).sum(-1)
-        kin = kin + 0.5 * (k["I"] * w * w).sum(-1).sum(-1)
+        mass = 1.0 / consts["inv_m"][:, 0]
+        kinetic = 0.5 * (mass * (V_abs * V_abs).sum(-1)).sum(-1)
+        kinetic = kinetic + 0.5 * (consts["I"] * omega_body * omega_body).sum(-1).sum(-1)
         pot = (mass * point_potential(R_abs, self.mu)).sum(-1)
         ends = slice(None, None, self.N - 1)
-        _, _, V2 = gravity_gradient_body(rotate_transposed(R, R_abs[:, ends]), k["I"], self.mu)
+        _, _, V2 = gravity_gradient_body(rotate_transposed(R, R_abs[:, ends]), consts["I"], self.mu)
         _, L, _ = self.links(t, x, p)
-        E = kin + pot + V2.sum(-1) + elastic_energy(L, p["c"], self.l0, self.slack)
-        H = (mass[:, None] * cross(R_abs, V_abs)).sum(1) + rotate(R, k["I"] * w).sum(1)
+        E = kinetic + pot + V2.sum(-1) + elastic_energy(L, p["c"], self.l0, self.slack)
+        H = (mass[:, None] * cross(R_abs, V_abs)).sum(1) + rotate(R, consts["I"] * omega_body).sum(1)
         return E, H
 
     def payload_attitude(self, t: np.ndarray, x: np.ndarray) -> dict[str, np.ndarray]:
@@ -542,7 +335,7 @@ class TetheredSatelliteSystem(AbstractSystem):
         """
         T, B = x.shape[:2]
         xs = x.reshape(T * B, -1)
-        _, R, _ = self._bodies(xs)
+        _, R, _ = self.kinematics.bodies(xs)
         RP = R[:, 1].reshape(T, B, 3, 3)
         co, si = np.cos(self.W * t)[:, None], np.sin(self.W * t)[:, None]
         # orbital frame (e_r, e_t, e_n) as columns; R_rel = F^T R_P
@@ -565,51 +358,3 @@ class TetheredSatelliteSystem(AbstractSystem):
         sh = (len(t),) + (1,) * (X.ndim - 2)
         co, si = co.reshape(sh), si.reshape(sh)
         return np.stack([X[..., 0] * co + X[..., 1] * si, -X[..., 0] * si + X[..., 1] * co, X[..., 2]], axis=-1)
-
-
-def _batch(p) -> int:
-    shape = torch.broadcast_shapes(*(v.shape for v in p.values() if torch.is_tensor(v)))
-    return shape[0] if shape else 1
-
-
-def _expand(v, B):
-    return v.expand(B) if v.ndim == 1 else v.reshape(1).expand(B)
-
-
-class TSSEnergyCriterion(AbstractCriterion):
-    """Energy criterion of eqs. (30)-(31): ``psi = int M_P (v_P - v_ref)^2 / 2 + c dl_P^2 / 2 dt``.
-
-    ``v_P`` is the payload's inertial speed, ``v_ref = W R_P`` (``W`` the reference orbit rate,
-    ``R_P`` the payload's distance from the Earth's centre), ``dl_P`` the overall stretch of
-    the tether (sum of link lengths minus ``L_T``) and ``c = EA / L_T`` the stiffness of the
-    whole tether (our reading of the paper's ``c``: then ``c dl^2 / 2`` is the energy stored in a
-    uniformly stretched tether).
-
-    Args:
-        weight_kinetic, weight_elastic: factors of the two terms.
-    """
-
-    n_integrands = 1
-
-    def __init__(self, weight_kinetic: float = 1.0, weight_elastic: float = 1.0) -> None:
-        super().__init__()
-        self.weight_kinetic, self.weight_elastic = float(weight_kinetic), float(weight_elastic)
-        self._system: list[TetheredSatelliteSystem] = []
-
-    def bind(self, system) -> None:
-        if not isinstance(system, TetheredSatelliteSystem):
-            raise TypeError(f"TSSEnergyCriterion needs a TetheredSatelliteSystem, got {type(system).__name__}")
-        self._system = [system]
-
-    def integrand(self, t, x, xdot, p):
-        sys = self._system[0]
-        xp = namespace(x)
-        R_abs, V_abs = sys.absolute(t, x)
-        RP, VP = R_abs[:, -1], V_abs[:, -1]
-        speed = xp.sqrt((VP * VP).sum(-1))
-        v_ref = sys.W * xp.sqrt((RP * RP).sum(-1))
-        _, L, _ = sys.links(t, x, p)
-        dl = L.sum(-1) - sys.L_T
-        c_tot = p["EA"] / sys.L_T
-        f = self.weight_kinetic * 0.5 * sys.M_P * (speed - v_ref) ** 2 + self.weight_elastic * 0.5 * c_tot * dl * dl
-        return f[:, None]

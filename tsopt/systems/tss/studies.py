@@ -17,21 +17,23 @@ from pathlib import Path
 import numpy as np
 from hydra.utils import instantiate
 
+from tsopt.integrate import Solver, simulate
 from tsopt.plots import plt
-from tsopt.simulate import Solver, simulate
-from tsopt.systems.tss import TetheredSatelliteSystem
-from tsopt.tss_linear import MODE_KEYS, analytic_longitudinal, analytic_transversal, modes
+from tsopt.systems.tss.linear import (
+    MODE_KEYS,
+    TABLE1_MODI,
+    TABLE1_PAPER,
+    analytic_longitudinal,
+    analytic_transversal,
+    modes,
+)
+from tsopt.systems.tss.model import TetheredSatelliteSystem
+from tsopt.tracking import write_atomic
 
 log = logging.getLogger("tsopt")
 
-#: Table 1 of the paper (normalized eigenfrequencies, eq. 27).
-TABLE1_PAPER = {"libration_in_plane": 1.758, "longitudinal_1": 55.7, "transversal_in_plane_1": 57.7}
-TABLE1_MODI = {"libration_in_plane": 1.732, "longitudinal_1": 54.3, "transversal_in_plane_1": 59.6}
-
 
 def _write_json(path: Path, record: dict) -> None:
-    from tsopt.study import write_atomic
-
     write_atomic(path, json.dumps(record, indent=2, default=float))
 
 
@@ -40,18 +42,24 @@ def _get(cfg, key, default):
     return a[key] if a is not None and key in a and a[key] is not None else default
 
 
-def _simulate(system: TetheredSatelliteSystem, solver: Solver, dt: float, t_end: float | None = None):
-    t_end = float(system.t_end if t_end is None else t_end)
-    saved = system.t_end
-    system.t_end = t_end
-    try:
-        t_eval = np.arange(0.0, t_end + 0.5 * dt, dt)
-        t_eval[-1] = min(t_eval[-1], t_end)
-        t0 = time.perf_counter()
-        tr = simulate(system, None, t_eval=t_eval, solver=solver)
-        wall = time.perf_counter() - t0
-    finally:
-        system.t_end = saved
+def _model(cfg, **overrides) -> TetheredSatelliteSystem:
+    """A new model from ``cfg.system.model``, ``overrides`` (e.g. ``t_end``) replacing its keys."""
+    return instantiate(cfg.system.model, **overrides)
+
+
+def _output_times(system: TetheredSatelliteSystem, dt: float) -> np.ndarray:
+    """Every ``dt`` seconds from 0 to ``system.t_end``, the last one clipped to ``t_end``."""
+    t_eval = np.arange(0.0, system.t_end + 0.5 * dt, dt)
+    t_eval[-1] = min(t_eval[-1], system.t_end)
+    return t_eval
+
+
+def _simulate(system: TetheredSatelliteSystem, solver: Solver, dt: float, criterion=None):
+    """Simulate ``system`` to its ``t_end`` with output step ``dt`` (s); returns the trajectory and the wall time."""
+    t_eval = _output_times(system, dt)
+    t0 = time.perf_counter()
+    tr = simulate(system, criterion, t_eval=t_eval, solver=solver)
+    wall = time.perf_counter() - t0
     return tr, wall
 
 
@@ -64,7 +72,7 @@ def relative_motion(system: TetheredSatelliteSystem, t: np.ndarray, x: np.ndarra
     Returns:
         ``r`` ``(T, n+1)`` depth below the station (m, radially towards the Earth) of the
         particles 1..n and the payload, ``u`` ``(T, n+1)`` in-plane transversal (along-track) and
-        ``w`` ``(T, n+1)`` out-of-plane transversal displacements (m).
+        ``w`` ``(T, n+1)`` out-of-plane transversal displacements (m); the paper's r, u, w.
     """
     N = system.N
     r = x[:, : 3 * N].reshape(len(t), N, 3)
@@ -72,7 +80,7 @@ def relative_motion(system: TetheredSatelliteSystem, t: np.ndarray, x: np.ndarra
     return {"r": -rel[..., 0], "u": rel[..., 1], "w": rel[..., 2]}
 
 
-def spectral_peak(t: np.ndarray, y: np.ndarray, w_orbit: float, guess: float, window: float = 0.25) -> float | None:
+def spectral_peak(t: np.ndarray, y: np.ndarray, omega_orbit: float, guess: float, window: float = 0.25) -> float | None:
     """Normalized frequency (eq. 27) of the spectral peak of ``y(t)`` near ``guess`` (normalized).
 
     Hann window, 16x zero padding, parabolic interpolation of the log-magnitude. ``None`` when the
@@ -82,32 +90,37 @@ def spectral_peak(t: np.ndarray, y: np.ndarray, w_orbit: float, guess: float, wi
     the mode. The search window ``guess (1 +- window)`` comes from the linearization.
     """
     T = t[-1] - t[0]
-    if guess is None or guess * w_orbit * T / (2 * math.pi) < 3.0:
+    if guess is None or guess * omega_orbit * T / (2 * math.pi) < 3.0:
         return None
     y = y - np.polyval(np.polyfit(t, y, 1), t)
     dt = t[1] - t[0]
     nfft = 16 * len(y)
     spec = np.abs(np.fft.rfft(y * np.hanning(len(y)), nfft))
-    om = 2 * math.pi * np.fft.rfftfreq(nfft, dt) / w_orbit
+    om = 2 * math.pi * np.fft.rfftfreq(nfft, dt) / omega_orbit
     sel = np.nonzero((om > guess * (1 - window)) & (om < guess * (1 + window)))[0]
     if len(sel) < 3:
         return None
-    k = sel[np.argmax(spec[sel])]
+    peak = sel[np.argmax(spec[sel])]
     ctx = spec[(om > guess / 4) & (om < 4 * guess)]
-    if k in (sel[0], sel[-1]) or spec[k] < 10 * np.median(ctx):
+    if peak in (sel[0], sel[-1]) or spec[peak] < 10 * np.median(ctx):
         return None
-    a, b, c = np.log(spec[k - 1 : k + 2] + 1e-300)
+    a, b, c = np.log(spec[peak - 1 : peak + 2] + 1e-300)
     shift = 0.5 * (a - c) / (a - 2 * b + c)
-    return float(om[k] + shift * (om[1] - om[0]))
+    return float(om[peak] + shift * (om[1] - om[0]))
 
 
-def _convergence(system, solver: Solver, dt: float, horizon: float, observable) -> dict:
-    """Max change of an observable when both tolerances are halved (a convergence check)."""
+def _convergence(cfg, solver: Solver, dt: float, horizon: float, observable) -> dict:
+    """Max change of an observable when both tolerances are halved (a convergence check).
+
+    Runs a new model of the study's config with ``t_end = horizon`` (s); ``observable(system,
+    t, x)`` maps a trajectory ``(T,)``, ``(T, n_state)`` to a signal ``(T,)`` (m).
+    """
+    system = _model(cfg, t_end=horizon)
     half = Solver(solver.backend, solver.method, solver.rtol / 2, solver.atol / 2)
-    a, _ = _simulate(system, solver, dt, horizon)
-    b, _ = _simulate(system, half, dt, horizon)
-    ya = observable(a.t.numpy(), a.x[:, 0].numpy())
-    yb = observable(b.t.numpy(), b.x[:, 0].numpy())
+    a, _ = _simulate(system, solver, dt)
+    b, _ = _simulate(system, half, dt)
+    ya = observable(system, a.t.numpy(), a.x[:, 0].numpy())
+    yb = observable(system, b.t.numpy(), b.x[:, 0].numpy())
     return {"horizon_s": horizon, "rtol": solver.rtol, "atol": solver.atol, "max_change_m": float(np.abs(ya - yb).max()),
             "observable_range_m": float(ya.max() - ya.min())}
 
@@ -123,56 +136,58 @@ def _record_base(cfg, system, solver, tr, wall) -> dict:
         "nfev": tr.nfev,
         "failed": bool(tr.failed.any()),
         "reasons": [r for r in tr.reasons if r],
-        "params": {k: float(v.detach().reshape(-1)[0]) for k, v in system.values().items()},
+        "params": {name: float(v.detach().reshape(-1)[0]) for name, v in system.values().items()},
     }
 
 
 def _save_trajectory(out: Path, system, tr, extra: dict, every: int = 1) -> None:
     """``trajectory.npz``: times, full states and the derived signals, every ``every``-th output."""
-    k = slice(None, None, max(int(every), 1))
-    np.savez_compressed(out / "trajectory.npz", t=tr.t.numpy()[k], x=tr.x[k, 0].numpy(),
-                        state_names=np.array(system.state_names), **{key: v[k] for key, v in extra.items()})
+    kept = slice(None, None, max(int(every), 1))
+    np.savez_compressed(out / "trajectory.npz", t=tr.t.numpy()[kept], x=tr.x[kept, 0].numpy(),
+                        state_names=np.array(system.state_names), **{key: v[kept] for key, v in extra.items()})
 
 
 def stationkeeping(cfg, output_dir) -> dict:
     """Figure 3 and Table 1: stationkeeping, eq. (26), from the solved equilibrium."""
     out = Path(output_dir)
-    system: TetheredSatelliteSystem = instantiate(cfg.system.model)
+    system = _model(cfg)
     solver: Solver = instantiate(cfg.solver)
     dt = float(_get(cfg, "dt", 2.0))
     lin = modes(system)
-    w = lin["omega_orbit"]
+    omega_orbit = lin["omega_orbit"]
     tr, wall = _simulate(system, solver, dt)
     t, x = tr.t.numpy(), tr.x[:, 0].numpy()
     rel = relative_motion(system, t, x)
-    r_P, u, wz = rel["r"][:, -1], rel["u"], rel["w"]
+    r_P, u, w = rel["r"][:, -1], rel["u"], rel["w"]  # payload depth, in-plane and out-of-plane displacements
     # transversal string motion: lateral displacement minus the straight line through the
     # payload (which carries the libration)
     s_frac = rel["r"] / rel["r"][:, -1:]
     mid = system.n // 2 - 1
     u_str = u[:, mid] - s_frac[:, mid] * u[:, -1]
-    w_str = wz[:, mid] - s_frac[:, mid] * wz[:, -1]
+    w_str = w[:, mid] - s_frac[:, mid] * w[:, -1]
     f = lin["frequencies"]
+    out_of_plane = np.abs(w).max() > 1e-6
     fft = {
-        "libration_in_plane": spectral_peak(t, u[:, -1], w, f["libration_in_plane"]),
-        "libration_out_of_plane": spectral_peak(t, wz[:, -1], w, f["libration_out_of_plane"]) if np.abs(wz).max() > 1e-6 else None,
-        "longitudinal_1": spectral_peak(t, r_P, w, f["longitudinal_1"]),
-        "transversal_in_plane_1": spectral_peak(t, u_str, w, f["transversal_in_plane_1"]),
-        "transversal_out_of_plane_1": spectral_peak(t, w_str, w, f["transversal_out_of_plane_1"]) if np.abs(wz).max() > 1e-6 else None,
+        "libration_in_plane": spectral_peak(t, u[:, -1], omega_orbit, f["libration_in_plane"]),
+        "libration_out_of_plane": spectral_peak(t, w[:, -1], omega_orbit, f["libration_out_of_plane"]) if out_of_plane else None,
+        "longitudinal_1": spectral_peak(t, r_P, omega_orbit, f["longitudinal_1"]),
+        "transversal_in_plane_1": spectral_peak(t, u_str, omega_orbit, f["transversal_in_plane_1"]),
+        "transversal_out_of_plane_1": spectral_peak(t, w_str, omega_orbit, f["transversal_out_of_plane_1"]) if out_of_plane else None,
     }
     # the strongest in-plane string response (the paper's "1st transversal" 57.7 sits there)
-    u_fft = spectral_peak(t, u_str, w, f["longitudinal_1"], window=0.3)
+    u_fft = spectral_peak(t, u_str, omega_orbit, f["longitudinal_1"], window=0.3)
     record = _record_base(cfg, system, solver, tr, wall)
     record.update({
-        "omega_orbit": w,
+        "omega_orbit": omega_orbit,
         "omega_kepler_R0": system.W,
-        "frequencies": {k: f[k] for k in MODE_KEYS},
+        "frequencies": {key: f[key] for key in MODE_KEYS},
         "frequencies_fft": fft,
         "transversal_response_near_longitudinal_fft": u_fft,
         "analytic": {
             "libration_in_plane": math.sqrt(3.0), "libration_out_of_plane": 2.0,
-            "longitudinal_1": analytic_longitudinal(float(system.EA.value.detach()), system.rho_T, system.L_T, system.M_P, w),
-            "transversal_in_plane_1_wkb": analytic_transversal(system.rho_T, system.L_T, system.M_P, w),
+            "longitudinal_1": analytic_longitudinal(float(system.EA.value.detach()), system.rho_T, system.L_T, system.M_P,
+                                                    omega_orbit),
+            "transversal_in_plane_1_wkb": analytic_transversal(system.rho_T, system.L_T, system.M_P, omega_orbit),
         },
         "paper_table1": TABLE1_PAPER,
         "modi_table1": TABLE1_MODI,
@@ -182,8 +197,8 @@ def stationkeeping(cfg, output_dir) -> dict:
     })
     conv_h = float(_get(cfg, "convergence_horizon", 0.0))
     if conv_h > 0:
-        record["convergence"] = _convergence(system, solver, dt, conv_h, lambda tt, xx: relative_motion(system, tt, xx)["r"][:, -1])
-    _save_trajectory(out, system, tr, {"r": rel["r"], "u": u, "w": wz}, int(_get(cfg, "save_every", 1)))
+        record["convergence"] = _convergence(cfg, solver, dt, conv_h, _payload_depth)
+    _save_trajectory(out, system, tr, {"r": rel["r"], "u": u, "w": w}, int(_get(cfg, "save_every", 1)))
     if cfg.figures:
         fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         ax[0].plot(t, r_P / 1e3, color="black", lw=0.8)
@@ -203,6 +218,16 @@ def stationkeeping(cfg, output_dir) -> dict:
     _write_json(out / "results.json", record)
     log.info("stationkeeping: results written to %s", out)
     return record
+
+
+def _payload_depth(system, t, x):
+    """Depth of the payload below the station (m), the convergence observable of stationkeeping."""
+    return relative_motion(system, t, x)["r"][:, -1]
+
+
+def _payload_u(system, t, x):
+    """In-plane displacement of the payload (m), the convergence observable of the swings."""
+    return relative_motion(system, t, x)["u"][:, -1]
 
 
 def _swing_figure(out: Path, system, t, rel, att, title: str, name: str) -> None:
@@ -237,13 +262,13 @@ def _swing_figure(out: Path, system, t, rel, att, title: str, name: str) -> None
 def swing(cfg, output_dir) -> dict:
     """Figure 4: three-dimensional swing, eq. (28); r, u, w of particles 7, 14 and P, beta_P, gamma_P."""
     out = Path(output_dir)
-    system: TetheredSatelliteSystem = instantiate(cfg.system.model)
+    system = _model(cfg)
     solver: Solver = instantiate(cfg.solver)
     dt = float(_get(cfg, "dt", 1.0))
     tr, wall = _simulate(system, solver, dt)
     t, x = tr.t.numpy(), tr.x[:, 0].numpy()
     rel = relative_motion(system, t, x)
-    att = {k: v[:, 0] for k, v in system.payload_attitude(t, tr.x.numpy()).items()}
+    att = {name: v[:, 0] for name, v in system.payload_attitude(t, tr.x.numpy()).items()}
     gamma_turns = float((np.unwrap(att["gamma"]) - att["gamma"][0]).__abs__().max() / (2 * math.pi))
     record = _record_base(cfg, system, solver, tr, wall)
     record.update({
@@ -258,8 +283,8 @@ def swing(cfg, output_dir) -> dict:
     })
     conv_h = float(_get(cfg, "convergence_horizon", 0.0))
     if conv_h > 0:
-        record["convergence"] = _convergence(system, solver, dt, conv_h, lambda tt, xx: relative_motion(system, tt, xx)["u"][:, -1])
-    _save_trajectory(out, system, tr, {"r": rel["r"], "u": rel["u"], "w": rel["w"], **{f"att_{k}": v for k, v in att.items()}},
+        record["convergence"] = _convergence(cfg, solver, dt, conv_h, _payload_u)
+    _save_trajectory(out, system, tr, {"r": rel["r"], "u": rel["u"], "w": rel["w"], **{f"att_{name}": v for name, v in att.items()}},
                      int(_get(cfg, "save_every", 1)))
     if cfg.figures:
         _swing_figure(out, system, t, rel, att, f"Three-dimensional swing, L_T = {system.L_T / 1e3:g} km, n = {system.n} "
@@ -272,18 +297,14 @@ def swing(cfg, output_dir) -> dict:
 def deorbit(cfg, output_dir) -> dict:
     """Deorbit back-swing (sections 3.1, 3.4) until the cut-off, with the energy criterion (30)."""
     out = Path(output_dir)
-    system: TetheredSatelliteSystem = instantiate(cfg.system.model)
+    system = _model(cfg)
     criterion = instantiate(cfg.system.criterion)
     solver: Solver = instantiate(cfg.solver)
     dt = float(_get(cfg, "dt", 1.0))
-    t_eval = np.arange(0.0, system.t_end + 0.5 * dt, dt)
-    t_eval[-1] = min(t_eval[-1], system.t_end)
-    t0 = time.perf_counter()
-    tr = simulate(system, criterion, t_eval=t_eval, solver=solver)
-    wall = time.perf_counter() - t0
+    tr, wall = _simulate(system, solver, dt, criterion)
     t, x = tr.t.numpy(), tr.x[:, 0].numpy()
     rel = relative_motion(system, t, x)
-    att = {k: v[:, 0] for k, v in system.payload_attitude(t, tr.x.numpy()).items()}
+    att = {name: v[:, 0] for name, v in system.payload_attitude(t, tr.x.numpy()).items()}
     record = _record_base(cfg, system, solver, tr, wall)
     record.update({
         "omega_orbit": system.W,
@@ -295,7 +316,7 @@ def deorbit(cfg, output_dir) -> dict:
     })
     conv_h = float(_get(cfg, "convergence_horizon", 0.0))
     if conv_h > 0:
-        record["convergence"] = _convergence(system, solver, dt, conv_h, lambda tt, xx: relative_motion(system, tt, xx)["u"][:, -1])
+        record["convergence"] = _convergence(cfg, solver, dt, conv_h, _payload_u)
     _save_trajectory(out, system, tr, {"r": rel["r"], "u": rel["u"], "w": rel["w"], "psi_integral": tr.integrals[:, 0, 0].numpy()})
     if cfg.figures:
         _swing_figure(out, system, t, rel, att, f"Deorbit back-swing until cut-off, n = {system.n}", "fig_deorbit.png")

@@ -1,0 +1,56 @@
+"""Criteria of the tethered satellite system: the energy criterion of eqs. (30)-(31)."""
+
+from __future__ import annotations
+
+from tsopt.criteria import AbstractCriterion
+from tsopt.dynamics.base import AbstractSystem, namespace
+from tsopt.systems.tss.kinematics import Kinematics
+from tsopt.systems.tss.model import TetheredSatelliteSystem
+
+
+class TSSEnergyCriterion(AbstractCriterion):
+    """Energy criterion of eqs. (30)-(31): ``psi = int M_P (v_P - v_ref)^2 / 2 + c dl_P^2 / 2 dt``.
+
+    ``v_P`` is the payload's inertial speed, ``v_ref = W R_P`` (``W`` the reference orbit rate,
+    ``R_P`` the payload's distance from the Earth's centre), ``dl_P`` the overall stretch of
+    the tether (sum of link lengths minus ``L_T``) and ``c = EA / L_T`` the stiffness of the
+    whole tether (our reading of the paper's ``c``: then ``c dl^2 / 2`` is the energy stored in a
+    uniformly stretched tether).
+
+    The criterion holds no model: :meth:`bind` copies what it needs (the state's
+    :class:`~tsopt.systems.tss.kinematics.Kinematics`, ``M_P`` and ``L_T``, plain values) and
+    ``EA`` comes with the prepared parameters ``p``, so one criterion object serves any model
+    it is bound to (``simulate`` binds it before each solve).
+
+    Args:
+        weight_kinetic, weight_elastic: factors of the two terms.
+    """
+
+    n_integrands = 1
+
+    def __init__(self, weight_kinetic: float = 1.0, weight_elastic: float = 1.0) -> None:
+        super().__init__()
+        self.weight_kinetic, self.weight_elastic = float(weight_kinetic), float(weight_elastic)
+        self._kinematics: Kinematics | None = None
+        self._M_P = self._L_T = float("nan")  # kg, m: set by bind
+
+    def bind(self, system: AbstractSystem) -> None:
+        if not isinstance(system, TetheredSatelliteSystem):
+            raise TypeError(f"TSSEnergyCriterion needs a TetheredSatelliteSystem, got {type(system).__name__}")
+        self._kinematics = system.kinematics
+        self._M_P, self._L_T = system.M_P, system.L_T
+
+    def integrand(self, t, x, xdot, p):
+        kin = self._kinematics
+        if kin is None:
+            raise RuntimeError("TSSEnergyCriterion: call bind(system) with a TetheredSatelliteSystem first (simulate does)")
+        xp = namespace(x)
+        R_abs, V_abs = kin.absolute(t, x)
+        RP, VP = R_abs[:, -1], V_abs[:, -1]
+        speed = xp.sqrt((VP * VP).sum(-1))
+        v_ref = kin.W * xp.sqrt((RP * RP).sum(-1))
+        _, L, _, _ = kin.links(x, p["a_P"])
+        dl = L.sum(-1) - self._L_T
+        c_tot = p["EA"] / self._L_T
+        f = self.weight_kinetic * 0.5 * self._M_P * (speed - v_ref) ** 2 + self.weight_elastic * 0.5 * c_tot * dl * dl
+        return f[:, None]
