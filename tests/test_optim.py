@@ -101,7 +101,7 @@ def test_lbfgsb_small_budget(system, concept):
     assert res.psi < 0.95 * res.psi_initial  # improves Table 3's design (measured 0.93, 0.71, 0.65)
     assert res.psi_initial == pytest.approx(0.5190340, rel=1e-6)  # psi of Table 3's design (independent scipy script: 0.51903403)
     # the reported optimum reproduces its psi: the optimization's psi comes from the forward
-    # sensitivity solve at rtol 1e-7 (default solver); a separate tight solve agrees to
+    # sensitivity solve at rtol 3e-8 (default solver); a separate tight solve agrees to
     # 1.6e-8 (measured); 1e-5 leaves margin
     assert pr.psi_at(res.x, TIGHT) == pytest.approx(res.psi, rel=1e-5)
     assert res.params == pytest.approx(pr.space.physical(res.x), rel=1e-15)
@@ -181,7 +181,7 @@ def test_cmaes_small_budget(system, concept):
 
 
 def test_cmaes_controller_concept(system):
-    # the 1-D concept: pycma's std clipping in 1-D needed a workaround (maxstd = box width)
+    # the 1-D concept: pycma's std clipping in 1-D needed a workaround (maxstd = inf)
     pr = problem(system, "controller")
     res = CMAES(maxiter=3, popsize=4, seed=1).minimize(pr)
     check_result(res, "controller", "cmaes", pr, may_fail=True)
@@ -212,7 +212,7 @@ def test_lockstep_equals_each_run_alone(system):
         ref = alone[res.concept]
         assert res.n_simulations == ref.n_simulations
         # same seed -> same samples; only the batched solve differs (RMS error norm over the
-        # whole batch, rtol 1e-7): measured ~4e-8 relative on psi. x is a sample, so it is
+        # whole batch, rtol 3e-8): measured ~4e-8 relative on psi. x is a sample, so it is
         # exact unless the ranking changes; compare x to 1e-6 and psi to 1e-6.
         np.testing.assert_allclose(res.x, ref.x, rtol=0, atol=1e-6)
         assert res.psi == pytest.approx(ref.psi, rel=1e-6)
@@ -275,7 +275,7 @@ def test_failed_design_gets_the_penalty_and_is_counted(system):
     assert np.all(psi[[0, 2]] < 10.0)
     assert pr.n_simulations == 3 and pr.n_failed == 1
     assert pr.failure_reasons == {system.invalid_reason: 1}
-    # the other members are unaffected: each equals its solo value (rtol 1e-7 solves; the
+    # the other members are unaffected: each equals its solo value (rtol 3e-8 solves; the
     # RMS norm over the batch changes the steps: measured 2.7e-8 relative; 1e-6)
     solo = pr.evaluate(U[[0, 2]])
     np.testing.assert_allclose(psi[[0, 2]], solo, rtol=1e-6)

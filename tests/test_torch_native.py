@@ -87,3 +87,21 @@ def test_bounded_parameter_survives_copy_pickle_and_dtype_moves():
         assert isinstance(other.c, BoundedParameter)
         assert other.c.item() == 33.0 and other.c.nominal.item() == 20.0
         assert (other.c.lower.item(), other.c.upper.item(), other.c.unit, other.c.group) == (10.0, 40.0, "N/m", "structural")
+
+
+def test_the_model_is_a_plain_ode_function_for_torchdiffeq():
+    # AbstractSystem.forward(t, x): the right-hand side at the module's own parameter values, so
+    # torchdiffeq.odeint(model, x0, t) works without tsopt's simulate and gives its trajectory
+    import torchdiffeq
+
+    model = tsopt.ElasticPendulum(t_end=2.0)
+    t = torch.linspace(0.0, 2.0, 5, dtype=torch.float64)
+    x0 = model.initial_state(model.prepare(model.values()))
+    plain = torchdiffeq.odeint(model, x0, t, method="dopri8", rtol=1e-10, atol=1e-12)
+    ours = tsopt.simulate(model, None, t_eval=t, solver=TIGHT)
+    # measured 3.9e-7: torchdiffeq evaluates output points with dopri8's 4th-order interpolant
+    # (see tests/test_pendulum.py); 1e-5 leaves margin, far below a wrong right-hand side (~1e-1)
+    torch.testing.assert_close(plain.detach(), ours.x, rtol=1e-5, atol=1e-5)
+    # and the gradient of a plain odeint output reaches the parameters too
+    plain[-1, 0, 0].backward()
+    assert model.c.grad is not None and torch.isfinite(model.c.grad)

@@ -90,12 +90,12 @@ benchmark:
       max_simulations: null
 analysis: null
 tracking:
-  _target_: tsopt.tracking.AbstractTracker
+  _target_: tsopt.tracking.NullTracker
 resume: false
 checkpoint_every: 10
 experiment_name: tmd_benchmark
 device: cpu
 threads: 1
-progress: false
+progress: true
 figures: true
 plot_points: 2001

@@ -68,6 +68,7 @@ system:
     _target_: tsopt.systems.tss.TSSEnergyCriterion
     weight_kinetic: 1.0
     weight_elastic: 1.0
+  report: null
   'n': 20
 concept:
   name: global
@@ -82,7 +83,7 @@ optimizer:
   gtol: 1.0e-06
 sensitivity:
   method: forward
-  fd_step: 0.0001
+  fd_step: 1.0e-06
 solver:
   _target_: tsopt.Solver
   backend: scipy
@@ -95,12 +96,12 @@ tight:
   atol: 1.0e-13
 benchmark: null
 analysis:
-  fn: tsopt.tss_study.stationkeeping
+  fn: tsopt.systems.tss.studies.stationkeeping
   dt: 2.0
   convergence_horizon: 600.0
   save_every: 5
 tracking:
-  _target_: tsopt.tracking.AbstractTracker
+  _target_: tsopt.tracking.NullTracker
 resume: false
 checkpoint_every: 10
 experiment_name: tss_stationkeeping

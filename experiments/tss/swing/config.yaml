@@ -2,7 +2,7 @@ system:
   name: tss
   model:
     _target_: tsopt.systems.tss.TetheredSatelliteSystem
-    'n': 20
+    'n': ${system.n}
     altitude: 400000.0
     mu: 398600441800000.0
     M_S: 415000.0
@@ -68,6 +68,8 @@ system:
     _target_: tsopt.systems.tss.TSSEnergyCriterion
     weight_kinetic: 1.0
     weight_elastic: 1.0
+  report: null
+  'n': 20
 concept:
   name: global
   groups:
@@ -81,7 +83,7 @@ optimizer:
   gtol: 1.0e-06
 sensitivity:
   method: forward
-  fd_step: 0.0001
+  fd_step: 1.0e-06
 solver:
   _target_: tsopt.Solver
   backend: scipy
@@ -94,11 +96,12 @@ tight:
   atol: 1.0e-13
 benchmark: null
 analysis:
-  fn: tsopt.tss_study.swing
+  fn: tsopt.systems.tss.studies.swing
   dt: 1.0
   convergence_horizon: 400.0
+  save_every: 5
 tracking:
-  _target_: tsopt.tracking.AbstractTracker
+  _target_: tsopt.tracking.NullTracker
 resume: false
 checkpoint_every: 10
 experiment_name: tss_swing

@@ -27,6 +27,8 @@ system:
     _target_: tsopt.SquaredStateIntegral
     state: theta
     weight: 1.0
+  report:
+    _target_: tsopt.systems.pendulum.report.PendulumReport
 concept:
   name: global
   groups:
@@ -93,7 +95,7 @@ benchmark:
       max_simulations: null
 analysis: null
 tracking:
-  _target_: tsopt.tracking.AbstractTracker
+  _target_: tsopt.tracking.NullTracker
 resume: false
 checkpoint_every: 10
 experiment_name: pendulum_benchmark

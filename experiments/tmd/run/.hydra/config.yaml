@@ -90,7 +90,7 @@ benchmark:
       max_simulations: null
 analysis: null
 tracking:
-  _target_: tsopt.tracking.AbstractTracker
+  _target_: tsopt.tracking.NullTracker
 resume: false
 checkpoint_every: 10
 experiment_name: tmd_benchmark

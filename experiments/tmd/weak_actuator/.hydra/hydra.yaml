@@ -115,11 +115,10 @@ hydra:
     task:
     - experiment=tmd_benchmark
     - system.model.g.upper=0.02
-    - progress=false
   job:
     name: cli
     chdir: false
-    override_dirname: experiment=tmd_benchmark,progress=false,system.model.g.upper=0.02
+    override_dirname: experiment=tmd_benchmark,system.model.g.upper=0.02
     id: ???
     num: ???
     config_name: config

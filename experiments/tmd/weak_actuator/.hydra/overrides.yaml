@@ -1,3 +1,2 @@
 - experiment=tmd_benchmark
 - system.model.g.upper=0.02
-- progress=false

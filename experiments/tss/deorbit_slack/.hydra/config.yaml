@@ -68,6 +68,7 @@ system:
     _target_: tsopt.systems.tss.TSSEnergyCriterion
     weight_kinetic: 1.0
     weight_elastic: 1.0
+  report: null
   'n': 20
 concept:
   name: global
@@ -82,7 +83,7 @@ optimizer:
   gtol: 1.0e-06
 sensitivity:
   method: forward
-  fd_step: 0.0001
+  fd_step: 1.0e-06
 solver:
   _target_: tsopt.Solver
   backend: scipy
@@ -95,10 +96,11 @@ tight:
   atol: 1.0e-13
 benchmark: null
 analysis:
-  fn: tsopt.tss_study.deorbit
+  fn: tsopt.systems.tss.studies.deorbit
   dt: 1.0
+  convergence_horizon: 0
 tracking:
-  _target_: tsopt.tracking.AbstractTracker
+  _target_: tsopt.tracking.NullTracker
 resume: false
 checkpoint_every: 10
 experiment_name: tss_deorbit

@@ -115,10 +115,11 @@ hydra:
     task:
     - experiment=tss_deorbit
     - system.model.slack=true
+    - analysis.convergence_horizon=0
   job:
     name: cli
     chdir: false
-    override_dirname: experiment=tss_deorbit,system.model.slack=true
+    override_dirname: analysis.convergence_horizon=0,experiment=tss_deorbit,system.model.slack=true
     id: ???
     num: ???
     config_name: config

@@ -1,2 +1,3 @@
 - experiment=tss_deorbit
 - system.model.slack=true
+- analysis.convergence_horizon=0

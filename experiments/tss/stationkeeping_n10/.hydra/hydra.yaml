@@ -114,11 +114,11 @@ hydra:
     - hydra.mode=RUN
     task:
     - experiment=tss_stationkeeping
-    - system.model.n=10
+    - system.n=10
   job:
     name: cli
     chdir: false
-    override_dirname: experiment=tss_stationkeeping,system.model.n=10
+    override_dirname: experiment=tss_stationkeeping,system.n=10
     id: ???
     num: ???
     config_name: config

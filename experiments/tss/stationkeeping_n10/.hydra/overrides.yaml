@@ -1,2 +1,2 @@
 - experiment=tss_stationkeeping
-- system.model.n=10
+- system.n=10

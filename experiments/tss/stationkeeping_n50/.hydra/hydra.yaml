@@ -114,12 +114,12 @@ hydra:
     - hydra.mode=RUN
     task:
     - experiment=tss_stationkeeping
-    - system.model.n=50
+    - system.n=50
     - analysis.convergence_horizon=0
   job:
     name: cli
     chdir: false
-    override_dirname: analysis.convergence_horizon=0,experiment=tss_stationkeeping,system.model.n=50
+    override_dirname: analysis.convergence_horizon=0,experiment=tss_stationkeeping,system.n=50
     id: ???
     num: ???
     config_name: config

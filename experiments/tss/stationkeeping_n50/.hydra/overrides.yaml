@@ -1,3 +1,3 @@
 - experiment=tss_stationkeeping
-- system.model.n=50
+- system.n=50
 - analysis.convergence_horizon=0
