@@ -24,26 +24,35 @@ def grads(model):
     return np.array([model.c.grad.item(), model.d.grad.item(), model.k.grad.item()])
 
 
-@pytest.mark.parametrize("method, solver", [("forward", TIGHT), ("backprop", DOPRI8), ("adjoint", DOPRI8)])
-def test_gradient_lands_in_the_model_parameters(method, solver):
-    model = tsopt.ElasticPendulum(t_end=10.0)
-    traj = tsopt.simulate(model, tsopt.SquaredStateIntegral("theta"), solver=solver, sensitivity=method)
-    traj.psi.sum().backward()
+METHODS = [("forward", TIGHT), ("backprop", DOPRI8), ("adjoint", DOPRI8)]
+
+
+@pytest.fixture(scope="module")
+def model_gradients():
+    """``{method: (model, psi, grads)}``: one fresh model per method, psi.sum().backward() once."""
+    out = {}
+    for method, solver in METHODS:
+        model = tsopt.ElasticPendulum(t_end=10.0)
+        traj = tsopt.simulate(model, tsopt.SquaredStateIntegral("theta"), solver=solver, sensitivity=method)
+        traj.psi.sum().backward()
+        out[method] = (model, traj.psi.item(), grads(model))
+    return out
+
+
+@pytest.mark.parametrize("method", [m for m, _ in METHODS])
+def test_gradient_lands_in_the_model_parameters(model_gradients, method):
+    model, psi, g = model_gradients[method]
     assert isinstance(model.c, BoundedParameter) and isinstance(model.c, torch.nn.Parameter)
-    # reference: forward sensitivities in the scaled coordinates of the global concept,
+    # reference: central finite differences in the scaled coordinates of the global concept,
     # divided by the box widths (30, 9.9, 8) -> physical units
     space = tsopt.DesignSpace.for_concept(tsopt.ElasticPendulum(t_end=10.0), "global")
     ev = tsopt.value_and_grad(space.module, tsopt.SquaredStateIntegral("theta"), space, space.start(), TIGHT, "fd")
-    np.testing.assert_allclose(grads(model), ev.grad[0] / space.scale(), rtol=2e-5)  # fd ~1e-7, adjoint 2.6e-6
-    assert traj.psi.item() == pytest.approx(0.5190340, rel=1e-6)
+    np.testing.assert_allclose(g, ev.grad[0] / space.scale(), rtol=2e-5)  # fd ~1e-7, adjoint 2.6e-6
+    assert psi == pytest.approx(0.5190340, rel=1e-6)
 
 
-def test_all_methods_give_the_same_model_gradient():
-    got = {}
-    for method, solver in [("forward", TIGHT), ("backprop", DOPRI8), ("adjoint", DOPRI8)]:
-        model = tsopt.ElasticPendulum(t_end=10.0)
-        tsopt.simulate(model, tsopt.SquaredStateIntegral("theta"), solver=solver, sensitivity=method).psi.sum().backward()
-        got[method] = grads(model)
+def test_all_methods_give_the_same_model_gradient(model_gradients):
+    got = {m: g for m, (_, _, g) in model_gradients.items()}
     np.testing.assert_allclose(got["backprop"], got["forward"], rtol=RTOL)
     np.testing.assert_allclose(got["adjoint"], got["forward"], rtol=RTOL_ADJOINT)
 
