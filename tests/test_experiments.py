@@ -187,6 +187,13 @@ ERROR_CASES = [
     (["optimizer=cmaes", "optimizer.sigma0=3"], "cmaes.sigma0=3.0 must be in (0, 1]"),
     (["experiment=pendulum_benchmark", "benchmark.concepts=[foo]"], "benchmark.concepts: 'foo' is unknown"),
     (["experiment=tss_stationkeeping", "system.n=0"], "tss: n=0 particles; need n >= 1"),
+    (["resume=/nonexistent/run/dir"], "resume=/nonexistent/run/dir: no such run directory"),
+    (["checkpoint_every=0"], "checkpoint_every=0 must be an integer >= 1"),
+    (["threads=0"], "threads=0 must be an integer >= 1"),
+    (["device=tpu"], "device='tpu' is unknown; allowed: cpu, cuda"),
+    (["optimizer=cmaes", "optimizer.max_simulations=-1"], "cmaes.max_simulations=-1 must be an integer >= 1"),
+    (["experiment=pendulum_benchmark", "benchmark.concepts=[]"], "benchmark.concepts is empty"),
+    (["experiment=pendulum_benchmark", "benchmark.concepts=[global,global]"], "['global'] given more than once"),
 ]
 
 
@@ -239,3 +246,25 @@ def test_same_config_and_seed_bit_for_bit(tmp_path):
     a = run(_cfg(args), output_dir=tmp_path / "a")
     b = run(_cfg(args), output_dir=tmp_path / "b")
     assert _strip_times(a) == _strip_times(b)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_signal_writes_failed_json_and_a_resume_hint(tmp_path, sig):
+    # what a cluster scheduler (SIGTERM) or Ctrl-C (SIGINT) does to a run: one line, no
+    # traceback, exit 128 + N, failed.json saying how to resume, the checkpoint kept
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "tsopt.cli", f"hydra.run.dir={out}", "concept=global", "optimizer=cmaes",
+           "optimizer.maxiter=500", "optimizer.tolx=1e-30", "optimizer.tolfun=1e-30", "checkpoint_every=1", *TINY]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None and not (out / "checkpoint.pkl").exists():
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before the signal; raise maxiter"
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + int(sig)
+    assert f"terminated by signal {int(sig)}" in err and f"resume={out}" in err
+    assert "Traceback" not in err
+    failed = json.loads((out / "failed.json").read_text())
+    assert failed["status"] == "failed" and f"resume={out}" in failed["error"]
+    assert (out / "checkpoint.pkl").exists() and not (out / "results.json").exists()

@@ -195,6 +195,28 @@ def _resume_dir(cfg) -> Path | None:
     return Path(str(r))
 
 
+def _integer_at_least_one(key: str, value) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{key}={value} must be an integer >= 1")
+
+
+def _check_run_settings(cfg: DictConfig) -> None:
+    """Top-level settings that torch or the runner would otherwise refuse without naming the key."""
+    _integer_at_least_one("threads", cfg.threads)
+    _integer_at_least_one("checkpoint_every", cfg.checkpoint_every)
+    device = str(cfg.device)
+    if not (device == "cpu" or device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit())):
+        raise ValueError(f"device='{device}' is unknown; allowed: cpu, cuda, cuda:<index>")
+    if cfg.benchmark is not None:
+        for key in ("concepts", "optimizers"):
+            names = list(cfg.benchmark[key])
+            if not names:
+                raise ValueError(f"benchmark.{key} is empty; give at least one of {sorted(cfg.benchmark[key[:-1] + '_configs'])}")
+            twice = sorted({n for n in names if names.count(n) > 1})
+            if twice:
+                raise ValueError(f"benchmark.{key}: {twice} given more than once; each runs once")
+
+
 def run(cfg: DictConfig, output_dir: str | os.PathLike | None = None) -> dict:
     """Run the study a config describes; write results into ``output_dir`` (Hydra's run dir).
 
@@ -202,9 +224,11 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike | None = None) -> dict:
     (e.g. ``hydra.run.dir=<old run>``); ``resume=<dir>`` continues the one in ``<dir>``.
     Returns the ``results.json`` content.
     """
-    torch.set_num_threads(int(cfg.threads))
     log.setLevel(logging.INFO if cfg.progress else logging.WARNING)
     resume_dir = _resume_dir(cfg)
+    if resume_dir is not None and not resume_dir.is_dir():
+        raise ValueError(f"resume={resume_dir}: no such run directory; give the directory of the run to continue "
+                         "(the one holding its checkpoint.pkl), or resume=true with hydra.run.dir=<it>")
     out = _output_dir(resume_dir if resume_dir is not None else output_dir)
     resume = resume_dir is not None or cfg.resume is True
     for stale in ("failed.json",):
@@ -216,6 +240,8 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike | None = None) -> dict:
              if v is not None and "seed" in v}
     write_json(out / "provenance.json", provenance(cfg, seeds))
     try:
+        _check_run_settings(cfg)
+        torch.set_num_threads(int(cfg.threads))
         if cfg.analysis is not None:
             return get_method(str(cfg.analysis.fn))(cfg, out)
         return _optimize(cfg, out, resume)

@@ -197,7 +197,7 @@ class CMAES(AbstractOptimizer):
         self.maxiter = _positive_int("cmaes", "maxiter", maxiter)
         self.tolfun, self.tolx = float(tolfun), float(tolx)
         self.seed = _positive_int("cmaes", "seed", seed)
-        self.max_simulations = max_simulations
+        self.max_simulations = None if max_simulations is None else _positive_int("cmaes", "max_simulations", max_simulations)
         self.checkpoint_every = _positive_int("cmaes", "checkpoint_every", checkpoint_every)
 
     def begin(self, problem: DesignProblem, x0: np.ndarray | None = None) -> CMAESRun:
