@@ -21,7 +21,8 @@ from tsopt.params import design_parameters
 from tsopt.plots import plot_convergence, plot_states
 
 
-def _tight(r: Mapping, key: str) -> float:
+def tight(r: Mapping, key: str = "psi") -> float:
+    """``r[key + "_tight"]`` (the tight re-evaluation) where a run record has it, else ``r[key]``."""
     return r[f"{key}_tight"] if r.get(f"{key}_tight") is not None else r[key]
 
 
@@ -29,7 +30,7 @@ def best_per_concept(runs: Sequence[Mapping]) -> dict[str, Mapping]:
     """The run with the lowest (tight) psi of each concept."""
     best: dict[str, Mapping] = {}
     for r in runs:
-        if r["concept"] not in best or _tight(r, "psi") < _tight(best[r["concept"]], "psi"):
+        if r["concept"] not in best or tight(r, "psi") < tight(best[r["concept"]], "psi"):
             best[r["concept"]] = r
     return best
 
@@ -62,27 +63,28 @@ class StudyReport:
                 in this model.
             combined: the separate optima applied together (see ``tsopt.study``).
         """
-        names = list(design_parameters(system))
-        units = {k: p.unit for k, p in design_parameters(system).items()}
+        params = design_parameters(system)
+        names = list(params)
+        heads = [f"{k} ({p.unit})" if p.unit else k for k, p in params.items()]
         by_concept = {r["concept"]: r for r in reference or []}
         best = best_per_concept(runs)
         lines = [f"# {experiment}", "", f"psi = {criterion.describe()}, re-evaluated at tight tolerance (psi_tight).", ""]
-        cols = ["concept", "optimizer"] + [f"{k} ({units[k]})" if units[k] else k for k in names] + ["psi", "psi start"]
+        cols = ["concept", "optimizer", *heads, "psi", "psi start"]
         if by_concept:
             cols += [f"{self.reference_label} design ({', '.join(names)})", "psi of that design here"]
         cols += ["simulations", "gradients", "failed", "wall (s)", "stop", "note"]
         lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
         for r in runs:
             p = r["params"]
-            psi = _tight(r, "psi")
+            psi = tight(r, "psi")
             cells = [r["concept"], r["optimizer"]] + [f"{p.get(k, float('nan')):.4g}" for k in names]
-            cells += [f"{psi:.6g}", f"{_tight(r, 'psi_initial'):.6g}"]
+            cells += [f"{psi:.6g}", f"{tight(r, 'psi_initial'):.6g}"]
             if by_concept:
                 ref = by_concept.get(r["concept"])
                 cells += [", ".join(f"{ref['params'][k]:g}" for k in names), f"{ref['psi']:.6g}"] if ref else ["", ""]
             b = best[r["concept"]]
             note = ""
-            excess = psi / _tight(b, "psi") - 1
+            excess = psi / tight(b, "psi") - 1
             if excess > 1e-4:  # more than solver noise (psi and psi_tight agree to ~1e-8)
                 note = f"local minimum: {100 * excess:.2g} % above the best of this concept ({b['optimizer']})"
             cells += [str(r["n_simulations"]), str(r["n_gradients"]), str(r["n_failed"]), f"{r['wall_s']:.1f}",
@@ -90,7 +92,7 @@ class StudyReport:
             lines.append("| " + " | ".join(cells) + " |")
         if reference:
             lines += ["", f"{self.reference_label} (the designs as published; their psi evaluated in this model):", ""]
-            head = ["concept"] + [f"{k} ({units[k]})" if units[k] else k for k in names] + ["psi in this model"]
+            head = ["concept", *heads, "psi in this model"]
             lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
             for r in reference:
                 lines.append("| " + " | ".join([r["concept"]] + [f"{r['params'][k]:g}" for k in names] + [f"{r['psi']:.6g}"]) + " |")

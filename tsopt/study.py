@@ -22,6 +22,7 @@ from tsopt.integrate import Solver, simulate
 from tsopt.optim import DesignProblem, OptimizationResult, minimize_lockstep, psi_at_many
 from tsopt.params import GROUPS, DesignSpace, design_parameters
 from tsopt.report import StudyReport, best_per_concept
+from tsopt.report import tight as tight_psi
 from tsopt.sensitivity import check_sensitivity
 from tsopt.tracking import AbstractTracker, HistoryCSV, NullTracker, provenance, write_atomic, write_json
 
@@ -143,6 +144,11 @@ def _run_all(cfg, system, criterion, solver, jobs, lockstep: bool, callbacks, ck
     return [results[i] for i in range(len(jobs))], [problems[i] for i in range(len(jobs))]
 
 
+def _design_batch(system, designs: Sequence[Mapping[str, float]]) -> dict[str, torch.Tensor]:
+    """Overrides ``{name: (B,)}`` for a list of full designs ``{name: value}`` (one solve for all)."""
+    return {k: torch.tensor([d[k] for d in designs], dtype=torch.float64) for k in design_parameters(system)}
+
+
 def _separate_optima_combined(system, criterion, runs: Sequence[Mapping], tight: Solver) -> dict | None:
     """The paper's question of section 4.3: do the separate optima, applied together, reach the
     global one? The best structural run's structural parameters with the best controller run's
@@ -152,11 +158,10 @@ def _separate_optima_combined(system, criterion, runs: Sequence[Mapping], tight:
         return None
     groups = {name: p.group for name, p in design_parameters(system).items()}
     params = {name: best["controller" if g == "control" else "structural"]["params"][name] for name, g in groups.items()}
-    tr = simulate(system, criterion, {k: torch.tensor([v], dtype=torch.float64) for k, v in params.items()}, solver=tight)
+    tr = simulate(system, criterion, _design_batch(system, [params]), solver=tight)
     failed = bool(tr.failed[0])
-    psi_global = best["global"]["psi_tight"] if best["global"].get("psi_tight") is not None else best["global"]["psi"]
     return {"params": params, "psi": None if failed else float(tr.psi[0]), "failed": failed,
-            "failure_reason": tr.reasons[0] if failed else "", "psi_global": psi_global,
+            "failure_reason": tr.reasons[0] if failed else "", "psi_global": tight_psi(best["global"]),
             "from": {c: best[c]["optimizer"] for c in ("controller", "structural", "global")}}
 
 
@@ -166,9 +171,7 @@ def _reference_psi(system, criterion, report: StudyReport, runs: Sequence[Mappin
     concepts = [c for c in dict.fromkeys(r["concept"] for r in runs) if c in designs]
     if not concepts:
         return None
-    names = list(design_parameters(system))
-    params = {k: torch.tensor([designs[c][k] for c in concepts], dtype=torch.float64) for k in names}
-    tr = simulate(system, criterion, params, solver=tight)
+    tr = simulate(system, criterion, _design_batch(system, [designs[c] for c in concepts]), solver=tight)
     return [{"concept": c, "params": designs[c], "psi": float(v)} for c, v in zip(concepts, tr.psi)]
 
 
@@ -176,11 +179,8 @@ def _figures(out: Path, report: StudyReport, system, criterion, solver, runs: Se
     """Trajectories of the original and every optimized design (one batched solve), then the
     report's figures of them."""
     nominal = {k: p.nominal.item() for k, p in design_parameters(system).items()}
-    names = list(nominal)
-    designs = [nominal] + [r["params"] for r in runs]
-    params = {k: torch.tensor([d[k] for d in designs], dtype=torch.float64) for k in names}
     t_eval = np.linspace(0.0, float(system.t_end), int(n_points))
-    tr = simulate(system, criterion, params, t_eval=t_eval, solver=solver)
+    tr = simulate(system, criterion, _design_batch(system, [nominal] + [r["params"] for r in runs]), t_eval=t_eval, solver=solver)
     x = tr.x.cpu().numpy()
     labels = ["original"] + [f"{r['concept']}/{r['optimizer']}" for r in runs]
     np.savez_compressed(out / "trajectories.npz", t=t_eval, x=x, state_names=np.array(system.state_names),

@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 
 import torch
 
 from tsopt.dynamics.base import AbstractStandardFormSystem, Params, namespace, stack_last
 from tsopt.dynamics.control import sliding_mode_acceleration
-from tsopt.params import make_parameter, positive
-
-ParamLike = float | Mapping[str, float]
+from tsopt.params import ParamSpec, make_parameter, positive
 
 #: Table 3: original values and bounds of the design variables.
 TABLE3 = {
@@ -94,9 +91,9 @@ class ElasticPendulum(AbstractStandardFormSystem):
         theta0_deg: float = 30.0,
         r_eq: float = 1.5,
         W_ini: float = 8.0,
-        c: ParamLike | None = None,
-        d: ParamLike | None = None,
-        k: ParamLike | None = None,
+        c: ParamSpec = None,
+        d: ParamSpec = None,
+        k: ParamSpec = None,
         r0_branch: str = "compressed",
         W_ini_reading: str = "literal",
         t_end: float = 100.0,

@@ -9,16 +9,13 @@ an exact infinite-horizon value (a Lyapunov equation) to check the simulation ag
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 
 import numpy as np
 import torch
 from scipy.linalg import expm, solve_continuous_lyapunov
 
 from tsopt.dynamics.base import AbstractStandardFormSystem, Params, namespace, stack_last
-from tsopt.params import make_parameter, positive
-
-ParamLike = float | Mapping[str, float | None]
+from tsopt.params import ParamSpec, make_parameter, positive
 
 #: Nominal designs and bounds, dimensionless: ``k_a`` in units of ``m2 omega1^2`` (the squared
 #: frequency ratio ``f^2`` of the absorber alone), ``c_a`` in units of ``2 m2 omega1`` (the
@@ -119,9 +116,9 @@ class TunedMassDamper(AbstractStandardFormSystem):
         mass_ratio: float = 0.05,
         m1: float = 1.0,
         k1: float = 1.0,
-        k_a: ParamLike | None = None,
-        c_a: ParamLike | None = None,
-        g: ParamLike | None = None,
+        k_a: ParamSpec = None,
+        c_a: ParamSpec = None,
+        g: ParamSpec = None,
         t_end: float = 300.0,
     ) -> None:
         super().__init__()

@@ -44,9 +44,9 @@ from tsopt.dynamics.control import pt1_rate, winch_force
 from tsopt.dynamics.gravity import MU_EARTH, R_EARTH, gravity_gradient_body, point_gravity, point_potential
 from tsopt.dynamics.rigid_body import cardan_xyz, cross, euler_rate, quat_rate, rotate, rotate_transposed
 from tsopt.dynamics.tether import chain_forces, elastic_energy, element_parameters, link_geometry, link_tension
-from tsopt.params import make_parameter, positive
+from tsopt.params import ParamSpec, make_parameter, positive
 from tsopt.systems.tss.kinematics import Kinematics
-from tsopt.systems.tss.parameters import CONTROL_LAWS, DEFAULTS, GAIN_UNITS, GAINS, ParamLike, spec_value, vec3
+from tsopt.systems.tss.parameters import CONTROL_LAWS, DEFAULTS, GAIN_UNITS, GAINS, spec_value, vec3
 from tsopt.systems.tss.scenario import equilibrium, expand_batch, start_state
 
 
@@ -95,15 +95,15 @@ class TetheredSatelliteSystem(AbstractSystem):
         I_P: Sequence[float] = (17.0, 14.0, 14.0),
         L_T: float = 20.0e3,
         rho_T: float = 0.3e-3,
-        EA: ParamLike = DEFAULTS["EA"]["value"],
-        D: ParamLike = DEFAULTS["D"]["value"],
-        a_P: ParamLike = DEFAULTS["a_P"]["value"],
+        EA: ParamSpec = DEFAULTS["EA"]["value"],
+        D: ParamSpec = DEFAULTS["D"]["value"],
+        a_P: ParamSpec = DEFAULTS["a_P"]["value"],
         control: str = "none",
-        k1: ParamLike = DEFAULTS["k1"]["value"],
-        k2: ParamLike = DEFAULTS["k2"]["value"],
-        k3: ParamLike = DEFAULTS["k3"]["value"],
-        k4: ParamLike = DEFAULTS["k4"]["value"],
-        k5: ParamLike = DEFAULTS["k5"]["value"],
+        k1: ParamSpec = DEFAULTS["k1"]["value"],
+        k2: ParamSpec = DEFAULTS["k2"]["value"],
+        k3: ParamSpec = DEFAULTS["k3"]["value"],
+        k4: ParamSpec = DEFAULTS["k4"]["value"],
+        k5: ParamSpec = DEFAULTS["k5"]["value"],
         pt1: bool = True,
         omega_E: float = 1.0,
         slack: bool = False,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 
-ParamLike = float | Mapping[str, float]
+from tsopt.params import ParamSpec
 
 #: Control laws and the gains each frees: eqs. (23), (24), (25) and their sum.
 CONTROL_LAWS: dict[str, tuple[str, ...]] = {
@@ -38,7 +38,7 @@ DEFAULTS = {
 }
 
 
-def spec_value(spec: ParamLike) -> float:
+def spec_value(spec: ParamSpec) -> float:
     """The nominal value of a parameter spec (a number or ``{value, ...}``)."""
     return float(spec["value"]) if isinstance(spec, Mapping) else float(spec)
 
