@@ -135,7 +135,8 @@ def test_submitit_local_sweep(tmp_path):
 # -- 5. checkpoint and resume: a real signal kills a CMA-ES run part-way -------------------
 def test_cmaes_resume_after_kill_equals_uninterrupted(tmp_path):
     args = ["concept=global", "optimizer=cmaes", "optimizer.popsize=6", "optimizer.maxiter=12",
-            "optimizer.tolx=1e-12", "optimizer.tolfun=1e-14", "checkpoint_every=1", *TINY]
+            "optimizer.tolx=1e-12", "optimizer.tolfun=1e-14", "checkpoint_every=1", *TINY,
+            "solver.backend=scipy"]  # the slower backend, so that the kill lands part-way
     killed = tmp_path / "killed"
     cmd = [sys.executable, "-m", "tsopt.cli", f"hydra.run.dir={killed}", *args]
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -114,11 +114,12 @@ class SensitivityConf:
 @dataclass
 class SolverConf:
     _target_: str = "tsopt.Solver"
-    backend: str = "scipy"
+    backend: str = "auto"
     method: str = "DOP853"
     rtol: float = 3e-8
     atol: float = 3e-10
     adjoint_grid: int = 201
+    max_steps: int = 1_000_000
 
 
 @dataclass

@@ -1,7 +1,10 @@
-"""The two integration backends behind :func:`tsopt.integrate.simulate`: scipy's ``solve_ivp``
-(numpy right-hand sides in the CPU hot loop) and torchdiffeq (torch: autograd, adjoint, GPU).
+"""The integration backends behind :func:`tsopt.integrate.simulate`: the compiled DOP853
+(``numba``: the model's right-hand side traced and compiled, each batch member with its own
+steps, :mod:`tsopt.integrate.compiled`), scipy's ``solve_ivp`` (numpy right-hand sides) and
+torchdiffeq (torch: autograd, adjoint, GPU). :func:`choose_backend` resolves ``"auto"``.
 
-A failed solve is a NaN trajectory plus its reason, never an exception.
+A failed solve is a NaN trajectory plus its reason, never an exception or a hang: every
+backend has the step budget ``Solver.max_steps`` and refuses a non-finite start.
 """
 
 from __future__ import annotations
@@ -15,7 +18,61 @@ from scipy.integrate import solve_ivp
 from torch import nn
 
 from tsopt.dynamics.base import namespace
+from tsopt.integrate import compiled
 from tsopt.integrate.solver import Solver
+from tsopt.integrate.trace import TraceError, TracedModel, trace
+
+#: torchdiffeq's adaptive methods, which take the ``max_num_steps`` option
+_TORCHDIFFEQ_ADAPTIVE = ("dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun")
+
+
+def choose_backend(solver: Solver, system, criterion, p) -> tuple[str, TracedModel | None]:
+    """The backend a solve runs on, and the traced model for ``"numba"``.
+
+    ``"auto"`` is ``"numba"`` when the method is DOP853 and the model traces, else
+    ``"scipy"``; ``"numba"`` asked for explicitly raises a ValueError naming what did not trace.
+    """
+    if solver.backend not in ("auto", "numba") or (solver.backend == "auto" and solver.method != "DOP853"):
+        return ("scipy" if solver.backend == "auto" else solver.backend), None
+    try:
+        return "numba", trace(system, criterion, p)
+    except TraceError as err:
+        if solver.backend == "numba":
+            raise ValueError(
+                f"solver.backend='numba': the right-hand side of {type(system).__name__} cannot be "
+                f"compiled ({err}); use solver.backend=scipy or auto"
+            ) from None
+        return "scipy", None
+
+
+class _BudgetSpent(Exception):
+    pass
+
+
+NONFINITE_START = "non-finite initial state or right-hand side at the start"
+
+
+def solve_compiled(traced: TracedModel, forward: bool, s0: torch.Tensor, P: torch.Tensor, PV: torch.Tensor,
+                   t: torch.Tensor, solver: Solver, counter: list) -> tuple[torch.Tensor, list[str]]:
+    """Every member of ``s0`` ``(B, m)`` solved alone by the compiled DOP853.
+
+    ``P`` are the packed parameters the right-hand side reads (``(B, h, n_p)`` complex for
+    forward sensitivities), ``PV`` the real ones of the domain test. Returns the outputs
+    ``(T, B, m)`` and a reason per member (``""`` where it succeeded or left the model's
+    domain, which :func:`simulate` reports with the model's own reason).
+    """
+    solve_batch = compiled.kernels(traced, forward)
+    t_np = np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float64)
+    out, status, nfev, _ = solve_batch(
+        np.ascontiguousarray(s0.detach().cpu().numpy(), dtype=np.float64),
+        np.ascontiguousarray(P.detach().cpu().numpy()),
+        np.ascontiguousarray(PV.detach().cpu().numpy(), dtype=np.float64),
+        t_np, float(solver.rtol), float(solver.atol), int(solver.max_steps),
+    )
+    counter[0] += int(nfev.sum())
+    reasons = [compiled.REASONS.get(int(st), "").format(max_steps=solver.max_steps) for st in status]
+    sol = torch.from_numpy(np.ascontiguousarray(out.transpose(1, 0, 2))).to(s0.device)
+    return sol, reasons
 
 
 def freeze(xp, out, alive):
@@ -47,25 +104,56 @@ def to_numpy(p: Mapping[str, torch.Tensor]) -> dict[str, np.ndarray]:
 
 
 def _solve_scipy(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver):
-    """``solve_ivp`` on ``func``, which evaluates in numpy (its parameters are numpy arrays)."""
+    """``solve_ivp`` on ``func``, which evaluates in numpy (its parameters are numpy arrays).
+
+    Members whose start or first derivative is not finite are taken out of the solve (their
+    state held at zero, their derivative zeroed) and returned as NaN with their own reason:
+    scipy's initial step selection would loop on a NaN step forever (issue 10).
+    """
     shape = tuple(s0.shape)
+    # The step budget as a budget of evaluations (DOP853 takes 12 per step, others fewer).
+    budget = [16 * int(solver.max_steps)]
+    dead = np.zeros(shape[0], dtype=bool)
 
     def fun(ti, y):
-        return func.forward(ti, y.reshape(shape)).reshape(-1)
+        budget[0] -= 1
+        if budget[0] < 0:
+            raise _BudgetSpent
+        with np.errstate(all="ignore"):
+            out = func.forward(ti, y.reshape(shape))
+        if dead.any():
+            out = np.where(dead[:, None], 0.0, out)
+        return out.reshape(-1)
 
     t_np = t.detach().cpu().numpy()
-    sol = solve_ivp(
-        fun, (float(t_np[0]), float(t_np[-1])), s0.detach().cpu().numpy().reshape(-1),
-        method=solver.method, t_eval=t_np, rtol=solver.rtol, atol=solver.atol,
-    )
+    y0 = s0.detach().cpu().numpy().reshape(shape).copy()
+    f0 = fun(float(t_np[0]), y0.reshape(-1)).reshape(shape)
+    dead[:] = ~(np.isfinite(y0).all(-1) & np.isfinite(f0).all(-1))
+    y0[dead] = 0.0
+    reasons = [NONFINITE_START if d else "" for d in dead]
+    if dead.all():
+        return None, reasons
+    try:
+        sol = solve_ivp(
+            fun, (float(t_np[0]), float(t_np[-1])), y0.reshape(-1),
+            method=solver.method, t_eval=t_np, rtol=solver.rtol, atol=solver.atol,
+        )
+    except _BudgetSpent:
+        return None, f"scipy {solver.method}: step budget spent (solver.max_steps={solver.max_steps})"
     if sol.status < 0 or sol.y.shape[1] != len(t_np):
         return None, f"scipy {solver.method} failed: {sol.message}"
     out = torch.from_numpy(np.ascontiguousarray(sol.y.T)).to(s0.device).view(len(t_np), *shape)
+    if dead.any():
+        out[:, torch.from_numpy(dead)] = float("nan")
+        return out, reasons
     return out, ""
 
 
 def _solve_torchdiffeq(func, s0, t, solver: Solver, adjoint: bool, adjoint_params=()):
-    kwargs = dict(rtol=solver.rtol, atol=solver.atol, method=solver.method, options=dict(solver.options))
+    options = dict(solver.options)
+    if solver.method in _TORCHDIFFEQ_ADAPTIVE:
+        options.setdefault("max_num_steps", int(solver.max_steps))
+    kwargs = dict(rtol=solver.rtol, atol=solver.atol, method=solver.method, options=options)
     try:
         if adjoint:
             out = torchdiffeq.odeint_adjoint(
@@ -78,9 +166,11 @@ def _solve_torchdiffeq(func, s0, t, solver: Solver, adjoint: bool, adjoint_param
     return out, ""
 
 
-def integrate(func, s0, t, solver: Solver, mode: str | None, leaves=()):
-    """Solve with the solver's backend; a failed solve is a NaN trajectory plus its reason."""
-    if solver.backend == "scipy":
+def integrate(func, s0, t, solver: Solver, mode: str | None, leaves=(), backend: str | None = None):
+    """Solve ``func`` on ``backend`` (default the solver's; ``"scipy"`` or ``"torchdiffeq"``);
+    a failed solve is a NaN trajectory plus its reason (a string for the whole solve, or a
+    list with one per member)."""
+    if (backend or solver.backend) in ("scipy", "auto"):
         sol, reason = _solve_scipy(func, s0.detach(), t, solver)
     elif mode in ("backprop", "adjoint"):
         sol, reason = _solve_torchdiffeq(func, s0, t, solver, adjoint=mode == "adjoint", adjoint_params=leaves)

@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from tsopt.dynamics.base import namespace
-from tsopt.integrate.backends import freeze, integrate, to_numpy
+from tsopt.integrate.backends import choose_backend, freeze, integrate, solve_compiled, to_numpy
 from tsopt.integrate.methods import AbstractGradientMethod, Solution
 
 #: Complex-step size. Any value far below sqrt(machine eps) gives derivatives exact to rounding;
@@ -96,9 +96,17 @@ class ForwardSensitivity(AbstractGradientMethod):
         S0 = (x0c.imag / COMPLEX_STEP).reshape(B, h * n)
         s0 = torch.cat([x0, x0.new_zeros(B, nf), S0, x0.new_zeros(B, h * nf)], dim=-1)
         p_real = {k: (v.real if v.is_complex() else v) for k, v in pc.items()}
-        conv = to_numpy if solver.backend == "scipy" else dict  # the scipy hot loop runs in numpy
-        func = _ExtendedForward(system, criterion, conv(pc), conv(p_real), n, nf, h, counter)
-        sol, reason = integrate(func, s0, t, solver, None)
+        backend, traced = choose_backend(solver, system, criterion, pc)
+        member_reasons = None
+        if backend == "numba":
+            P = traced.pack(pc, B * h).to(torch.complex128).reshape(B, h, -1)
+            PV = traced.pack(p_real, B * h).reshape(B, h, -1)[:, 0]
+            sol, member_reasons = solve_compiled(traced, True, s0, P, PV, t, solver, counter)
+            reason = ""
+        else:
+            conv = to_numpy if backend == "scipy" else dict  # the scipy hot loop runs in numpy
+            func = _ExtendedForward(system, criterion, conv(pc), conv(p_real), n, nf, h, counter)
+            sol, reason = integrate(func, s0, t, solver, None, backend=backend)
         x = sol[..., :n]
         q = sol[..., n : n + nf]
         S = sol[..., n + nf : n + nf + h * n].reshape(len(t), B, h, n)
@@ -109,4 +117,5 @@ class ForwardSensitivity(AbstractGradientMethod):
         psi = psic[:, 0].real.clone()
         dpsi = {name: psic[:, j].imag / COMPLEX_STEP for j, name in enumerate(wrt)}
         dx = {name: S[:, :, j] for j, name in enumerate(wrt)}
-        return Solution(t=t, x=x, q=q, psi=psi, params=p_real, reason=reason, dpsi=dpsi, dx=dx)
+        return Solution(t=t, x=x, q=q, psi=psi, params=p_real, reason=reason, dpsi=dpsi, dx=dx,
+                        member_reasons=member_reasons)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import torch
 
-from tsopt.integrate.backends import Extended, integrate, to_numpy
+from tsopt.integrate.backends import Extended, choose_backend, integrate, solve_compiled, to_numpy
 from tsopt.integrate.solver import Solver
 
 
@@ -32,7 +32,8 @@ class Solution:
 
     ``x`` ``(T, B, n)``, ``q`` ``(T, B, n_F)``, ``psi`` ``(B,)``, the prepared parameters
     ``params`` (real parts), the output times ``t`` (a method may densify them), the failure
-    reason of the solve (``""``), and for forward sensitivities ``dpsi`` / ``dx``.
+    reason of the solve (``""``) or, where members are solved alone, one per member
+    (``member_reasons``), and for forward sensitivities ``dpsi`` / ``dx``.
     """
 
     t: torch.Tensor
@@ -40,9 +41,10 @@ class Solution:
     q: torch.Tensor
     psi: torch.Tensor
     params: dict[str, torch.Tensor]
-    reason: str
+    reason: str | list[str]
     dpsi: dict[str, torch.Tensor] | None = None
     dx: dict[str, torch.Tensor] | None = None
+    member_reasons: list[str] | None = None
 
 
 class AbstractGradientMethod(abc.ABC):
@@ -81,13 +83,20 @@ class _Plain(AbstractGradientMethod):
         n, nf = system.n_state, criterion.n_integrands
         x0 = system.initial_state(p).expand(B, n)
         s0 = torch.cat([x0, x0.new_zeros(B, nf)], dim=-1)
-        func = Extended(system, criterion, to_numpy(p) if solver.backend == "scipy" else p, n, counter)
         t = self._times(t, t_given, solver)
-        leaves = [v for v in values.values() if v.requires_grad]
-        sol, reason = integrate(func, s0, t, solver, self.mode, leaves)
+        backend, traced = choose_backend(solver, system, criterion, p) if self.mode is None else ("torchdiffeq", None)
+        member_reasons = None
+        if backend == "numba":
+            P = traced.pack(p, B)
+            sol, member_reasons = solve_compiled(traced, False, s0, P, P, t, solver, counter)
+            reason = ""
+        else:
+            func = Extended(system, criterion, to_numpy(p) if backend == "scipy" else p, n, counter)
+            leaves = [v for v in values.values() if v.requires_grad]
+            sol, reason = integrate(func, s0, t, solver, self.mode, leaves, backend)
         x, q = sol[..., :n], sol[..., n:]
         psi = torch.as_tensor(criterion(float(system.t_end), x[-1], q[-1], p)).expand(B)
-        return Solution(t=t, x=x, q=q, psi=psi, params=p, reason=reason)
+        return Solution(t=t, x=x, q=q, psi=psi, params=p, reason=reason, member_reasons=member_reasons)
 
 
 class NoGradient(_Plain):

@@ -117,7 +117,11 @@ def simulate(
     t, x, q, psi, p_out, reason, dpsi, dx = sol.t, sol.x, sol.q, sol.psi, sol.params, sol.reason, sol.dpsi, sol.dx
 
     failed = ~torch.isfinite(x[-1]).all(-1) | ~torch.isfinite(psi.detach())
-    reasons = [reason or "non-finite state or criterion"] * B
+    if sol.member_reasons is not None:
+        reasons = list(sol.member_reasons)
+    else:
+        reasons = list(reason) if isinstance(reason, list) else [reason] * B
+    reasons = [r or "non-finite state or criterion" for r in reasons]
     alive = system.valid(x[-1].detach(), p_out)
     if alive is not None:
         for b in torch.nonzero(~alive & ~failed).flatten().tolist():

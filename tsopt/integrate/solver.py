@@ -6,7 +6,9 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-BACKENDS = ("scipy", "torchdiffeq")
+BACKENDS = ("auto", "numba", "scipy", "torchdiffeq")
+#: methods of the compiled backend (tsopt.integrate.compiled): scipy's DOP853, ported
+NUMBA_METHODS = ("DOP853",)
 SCIPY_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 TORCHDIFFEQ_METHODS = (
     "dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun",
@@ -19,24 +21,35 @@ class Solver:
     """Integrator settings.
 
     Args:
-        backend: ``"scipy"`` or ``"torchdiffeq"``.
-        method: a method of that backend (``SCIPY_METHODS`` / ``TORCHDIFFEQ_METHODS``).
+        backend: ``"auto"`` (default: ``"numba"`` where the model's right-hand side traces
+            into scalar code, else ``"scipy"``), ``"numba"`` (scipy's DOP853 compiled, each
+            batch member with its own steps, :mod:`tsopt.integrate.compiled`), ``"scipy"``
+            (``solve_ivp`` with the numpy right-hand side) or ``"torchdiffeq"`` (torch:
+            backprop, adjoint, GPU).
+        method: a method of that backend (``NUMBA_METHODS`` / ``SCIPY_METHODS`` /
+            ``TORCHDIFFEQ_METHODS``; ``"auto"`` takes DOP853, or a scipy method).
         rtol, atol: relative and absolute tolerances (> 0).
         adjoint_grid: output points of the forward pass for ``sensitivity="adjoint"`` (>= 2).
+        max_steps: step budget of one solve (per batch member with numba): a solve that
+            needs more fails with that reason instead of running on (the shipped experiments
+            take at most ~10^5 steps).
         options: extra torchdiffeq options (e.g. ``{"step_size": 0.01}`` for fixed-step methods).
     """
 
-    backend: str = "scipy"
+    backend: str = "auto"
     method: str = "DOP853"
     rtol: float = 3e-8
     atol: float = 3e-10
     adjoint_grid: int = 201
+    max_steps: int = 1_000_000
     options: Mapping = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ValueError(f"solver.backend='{self.backend}' is unknown; allowed: {list(BACKENDS)}")
-        allowed = SCIPY_METHODS if self.backend == "scipy" else TORCHDIFFEQ_METHODS
+        allowed = {"auto": SCIPY_METHODS, "numba": NUMBA_METHODS, "scipy": SCIPY_METHODS}.get(
+            self.backend, TORCHDIFFEQ_METHODS
+        )
         if self.method not in allowed:
             raise ValueError(
                 f"solver.method='{self.method}' is not a {self.backend} method; allowed: {list(allowed)}"
@@ -45,5 +58,7 @@ class Solver:
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"solver.{key}={v} must be a finite number > 0")
+        if not (isinstance(self.max_steps, int) and not isinstance(self.max_steps, bool) and self.max_steps >= 1):
+            raise ValueError(f"solver.max_steps={self.max_steps!r} must be an integer >= 1")
         if int(self.adjoint_grid) < 2:
             raise ValueError(f"solver.adjoint_grid={self.adjoint_grid} must be >= 2")

@@ -1,0 +1,225 @@
+"""DOP853 solver kernels, compiled by numba for one traced model (a template).
+
+Not imported as it is: :func:`tsopt.integrate.compiled.kernels` writes a module made of the
+traced model's ``ext``/``valid`` (:mod:`tsopt.integrate.trace`), ``N``/``NF`` (state and
+integrand sizes), the binding ``f = ext`` or ``f = fwd`` (what the solver integrates: the
+values, or the complex-step forward sensitivities of :func:`fwd`) and this file, into the kernel
+cache directory, so that numba caches the machine code on disk (``cache=True`` needs a module
+file): a model's first solve compiles for ~10 s, later processes load the cache.
+
+A line-by-line port of scipy's DOP853 (scipy/integrate/_ivp/rk.py: ``rk_step``,
+``_estimate_error_norm``, ``_step_impl``, ``_dense_output_impl``, ``Dop853DenseOutput``;
+common.py: ``select_initial_step``) with scipy's own coefficient tables; see
+:mod:`tsopt.integrate.compiled` for why.
+"""
+# ruff: noqa: F821  (ext, valid, f, N, NF are bound by the generated module this text is appended to)
+import math
+
+import numba
+import numpy as np
+from scipy.integrate._ivp import dop853_coefficients as _coef
+
+OK, INVALID, TOO_SMALL, BUDGET, NONFINITE = 0, 1, 2, 3, 4
+_NS = _coef.N_STAGES  # 12
+_A = np.ascontiguousarray(_coef.A)  # (16, 16), rows 13..15 are the dense-output stages
+_B = np.ascontiguousarray(_coef.B)
+_C = np.ascontiguousarray(_coef.C)
+_E3 = np.ascontiguousarray(_coef.E3)
+_E5 = np.ascontiguousarray(_coef.E5)
+_D = np.ascontiguousarray(_coef.D)
+_SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0
+_ERR_EXP = -1.0 / 8.0  # DOP853's error estimator order is 7
+COMPLEX_STEP = 1e-20  # as tsopt.integrate.forward.COMPLEX_STEP
+
+
+@numba.njit(cache=True)
+def _rms(v):
+    return math.sqrt(np.sum(v * v) / v.size)
+
+
+@numba.njit(cache=True)
+def fwd(t, s, pc, out):
+    """[x, q, S, S_q]' by the complex step: one complex parameter row of pc per direction."""
+    h = pc.shape[0]
+    m1 = N + NF
+    z = np.empty(N, dtype=np.complex128)
+    g = np.empty(m1, dtype=np.complex128)
+    for j in range(h):
+        for i in range(N):
+            z[i] = complex(s[i], COMPLEX_STEP * s[m1 + j * N + i])
+        ext(t, z, pc[j], g)
+        if j == 0:
+            for i in range(m1):
+                out[i] = g[i].real
+        for i in range(N):
+            out[m1 + j * N + i] = g[i].imag / COMPLEX_STEP
+        for i in range(NF):
+            out[m1 + h * N + j * NF + i] = g[N + i].imag / COMPLEX_STEP
+
+
+
+@numba.njit(cache=True)
+def solve(y0, p, pv, t_eval, rtol, atol, max_steps, ys):
+    """One member: writes its outputs at t_eval into ys; returns (status, nfev, steps)."""
+    m = y0.shape[0]
+    T = t_eval.shape[0]
+    K = np.empty((16, m))
+    t = t_eval[0]
+    tb = t_eval[T - 1]
+    y = y0.copy()
+    ys[0] = y
+    f(t, y, p, K[0])
+    nfev = 1
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(K[0]))):
+        ys[1:] = np.nan
+        return NONFINITE, nfev, 0
+    if not valid(y, pv):
+        for j in range(1, T):
+            ys[j] = y
+        return INVALID, nfev, 0
+    # initial step, scipy.integrate._ivp.common.select_initial_step
+    interval = abs(tb - t)
+    scale = atol + np.abs(y) * rtol
+    d0 = _rms(y / scale)
+    d1 = _rms(K[0] / scale)
+    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    h0 = min(h0, interval)
+    ytmp = y + h0 * K[0]
+    f(t + h0, ytmp, p, K[1])
+    nfev += 1
+    d2 = _rms((K[1] - K[0]) / scale) / h0
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = max(1e-6, h0 * 1e-3)
+    else:
+        h1 = (0.01 / max(d1, d2)) ** (1.0 / 8.0)
+    h_abs = min(100 * h0, h1, interval)
+    if not math.isfinite(h_abs):
+        ys[1:] = np.nan
+        return NONFINITE, nfev, 0
+    j = 1
+    steps = 0
+    y_new = np.empty(m)
+    err5 = np.empty(m)
+    err3 = np.empty(m)
+    F = np.empty((7, m))
+    while t < tb:
+        if steps >= max_steps:
+            for jj in range(j, T):
+                ys[jj] = np.nan
+            return BUDGET, nfev, steps
+        steps += 1
+        min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
+        if h_abs < min_step:
+            h_abs = min_step
+        rejected = False
+        while True:
+            if not h_abs >= min_step:  # also catches a NaN step
+                for jj in range(j, T):
+                    ys[jj] = np.nan
+                return TOO_SMALL, nfev, steps
+            t_new = t + h_abs
+            if t_new > tb:
+                t_new = tb
+            h = t_new - t
+            h_abs = abs(h)
+            for s in range(1, _NS):
+                for i in range(m):
+                    acc = 0.0
+                    for r in range(s):
+                        acc += K[r, i] * _A[s, r]
+                    ytmp[i] = y[i] + acc * h
+                f(t + _C[s] * h, ytmp, p, K[s])
+            for i in range(m):
+                acc = 0.0
+                for r in range(_NS):
+                    acc += K[r, i] * _B[r]
+                y_new[i] = y[i] + h * acc
+            f(t + h, y_new, p, K[_NS])
+            nfev += _NS
+            for i in range(m):
+                sc = atol + max(abs(y[i]), abs(y_new[i])) * rtol
+                a5 = 0.0
+                a3 = 0.0
+                for r in range(_NS + 1):
+                    a5 += K[r, i] * _E5[r]
+                    a3 += K[r, i] * _E3[r]
+                err5[i] = a5 / sc
+                err3[i] = a3 / sc
+            e5 = np.sum(err5 * err5)
+            e3 = np.sum(err3 * err3)
+            if e5 == 0.0 and e3 == 0.0:
+                err = 0.0
+            else:
+                err = h_abs * e5 / math.sqrt((e5 + 0.01 * e3) * m)
+            if err < 1.0:
+                if err == 0.0:
+                    factor = _MAX_FACTOR
+                else:
+                    factor = min(_MAX_FACTOR, _SAFETY * err ** _ERR_EXP)
+                if rejected:
+                    factor = min(1.0, factor)
+                h_abs *= factor
+                break
+            # a NaN error norm shrinks the step as scipy's max(MIN_FACTOR, nan) does
+            fac = _SAFETY * err ** _ERR_EXP
+            h_abs *= fac if fac > _MIN_FACTOR else _MIN_FACTOR
+            rejected = True
+        # dense output at the output times in (t, t_new], scipy's Dop853DenseOutput
+        if j < T and t_eval[j] <= t_new:
+            for s in range(_NS + 1, 16):
+                for i in range(m):
+                    acc = 0.0
+                    for r in range(s):
+                        acc += K[r, i] * _A[s, r]
+                    ytmp[i] = y[i] + acc * h
+                f(t + _C[s] * h, ytmp, p, K[s])
+            nfev += 3
+            for i in range(m):
+                dy = y_new[i] - y[i]
+                F[0, i] = dy
+                F[1, i] = h * K[0, i] - dy
+                F[2, i] = 2.0 * dy - h * (K[_NS, i] + K[0, i])
+                for q in range(4):
+                    acc = 0.0
+                    for r in range(16):
+                        acc += _D[q, r] * K[r, i]
+                    F[3 + q, i] = h * acc
+            while j < T and t_eval[j] <= t_new:
+                x = (t_eval[j] - t) / h
+                for i in range(m):
+                    v = 0.0
+                    for q in range(6, -1, -1):
+                        v += F[q, i]
+                        if (6 - q) % 2 == 0:
+                            v *= x
+                        else:
+                            v *= 1.0 - x
+                    ys[j, i] = v + y[i]
+                j += 1
+        t = t_new
+        for i in range(m):
+            y[i] = y_new[i]
+            K[0, i] = K[_NS, i]
+        if not valid(y, pv):
+            for jj in range(j, T):
+                ys[jj] = y
+            return INVALID, nfev, steps
+    return OK, nfev, steps
+
+
+
+@numba.njit(cache=True, parallel=True)
+def solve_batch(Y0, P, PV, t_eval, rtol, atol, max_steps):
+    """Every member its own solo solve, members spread over numba's threads."""
+    B, m = Y0.shape
+    out = np.empty((B, t_eval.shape[0], m))
+    status = np.empty(B, dtype=np.int64)
+    nfev = np.empty(B, dtype=np.int64)
+    steps = np.empty(B, dtype=np.int64)
+    for b in numba.prange(B):
+        st, nf, ns = solve(Y0[b], P[b], PV[b], t_eval, rtol, atol, max_steps, out[b])
+        status[b] = st
+        nfev[b] = nf
+        steps[b] = ns
+    return out, status, nfev, steps
+
