@@ -100,12 +100,29 @@ def test_reference_gradient_is_not_degenerate(reference10):
 
 # -- adjoint --------------------------------------------------------------------------------
 
-#: The adjoint re-integrates the state backward from each output point of its forward pass,
-#: which torchdiffeq evaluates with dopri8's 4th-order interpolant (state errors ~1e-7 at
-#: rtol 1e-10), so its gradient is the loosest: measured 3.0e-7 (nominal) and 1.5e-7 (other)
-#: at t_end = 5 s with a 26-point grid and rtol 1e-10; 2e-5 at rtol 1e-8 with the default
-#: 201-point grid. 5e-6 keeps >15x margin at the settings used here.
-ADJOINT_RTOL = 5e-6
+#: The adjoint re-integrates the state backward from each output point of its forward pass.
+#: Before issue 9 torchdiffeq read those points off dopri8's 4th-order interpolant on both
+#: passes (gradient error 2e-5 at rtol 1e-8, 201-point grid); with steps landing on the grid
+#: (``step_t`` on both passes) it is as accurate as the forward sensitivities: 1e-7, the
+#: issue's bound, at the default dopri8 tolerance (measured 3.2e-11 at t_end = 10 s, 3.8e-8 at
+#: 100 s against the rtol 1e-12 reference).
+ADJOINT_RTOL = 1e-7
+DOPRI8 = Solver(backend="torchdiffeq", method="dopri8", rtol=1e-8, atol=1e-10)  # conf/solver/dopri8.yaml
+
+
+@pytest.mark.parametrize("point", list(POINTS))
+def test_adjoint_agrees_with_forward_sensitivities_at_the_default_tolerance(point):
+    """Issue 9: torchdiffeq's backward pass took no options (adjoint_options replaced them),
+    so it interpolated at every grid point: 5e-5 off. Fails with that code by 100x. On the
+    full criterion (t_end = 100 s; ~10 s each): measured 3.8e-8 (nominal), 1.9e-8 (other).
+    A denser grid than the steps is no better at this tolerance: at t_end = 20 s the same
+    201 points give 2.2e-7 at the other point (51 points: 7e-9, 801: 7e-13)."""
+    system = ElasticPendulum(t_end=100.0)
+    space = DesignSpace.for_concept(system, "global")
+    fwd = value_and_grad(system, CRITERION, space, POINTS[point], Solver(), "forward")
+    adj = value_and_grad(system, CRITERION, space, POINTS[point], DOPRI8, "adjoint")
+    assert not adj.failed.any()
+    assert rel_err(adj.grad[0], fwd.grad[0]) < ADJOINT_RTOL
 
 
 @pytest.mark.parametrize("point", list(POINTS))
@@ -148,17 +165,6 @@ def test_backprop_gradient_agrees_t100(pendulum100):
     system, space, ref = pendulum100
     ev = evaluate(system, space, NOMINAL, "backprop-dopri8")
     assert rel_err(ev.grad[0], ref.grad[0]) < GRAD_RTOL
-    assert ev.psi[0] == pytest.approx(ref.psi[0], rel=PSI_RTOL)
-
-
-@pytest.mark.slow
-def test_adjoint_gradient_agrees_t100(pendulum100):
-    # ~25 s idle, ~2.5 min on a loaded machine. Default 201-point grid at rtol 1e-10: measured
-    # 4.7e-7 (8.6e-6 at rtol 1e-8, the interpolated grid states again)
-    system, space, ref = pendulum100
-    solver = Solver(backend="torchdiffeq", method="dopri8", rtol=1e-10, atol=1e-12)
-    ev = value_and_grad(system, CRITERION, space, NOMINAL, solver, "adjoint")
-    assert rel_err(ev.grad[0], ref.grad[0]) < ADJOINT_RTOL
     assert ev.psi[0] == pytest.approx(ref.psi[0], rel=PSI_RTOL)
 
 

@@ -151,13 +151,21 @@ def _solve_scipy(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver):
 
 def _solve_torchdiffeq(func, s0, t, solver: Solver, adjoint: bool, adjoint_params=()):
     options = dict(solver.options)
+    adjoint_options = {"norm": "seminorm"}
     if solver.method in _TORCHDIFFEQ_ADAPTIVE:
         options.setdefault("max_num_steps", int(solver.max_steps))
+        # Land a step on every output time: torchdiffeq otherwise reads them off its dense
+        # output, which for dopri8 is a 4th-order interpolant of 8th-order steps (state errors
+        # ~1e-5 at rtol 1e-8). The backward pass of odeint_adjoint takes options only from
+        # adjoint_options once those are given, so it gets the grid too (issue 9: adjoint
+        # gradient error 5e-5 -> ~1e-8 at t_end = 100 s).
+        options.setdefault("step_t", t)
+        adjoint_options.update(max_num_steps=options["max_num_steps"], step_t=options["step_t"])
     kwargs = dict(rtol=solver.rtol, atol=solver.atol, method=solver.method, options=options)
     try:
         if adjoint:
             out = torchdiffeq.odeint_adjoint(
-                func, s0, t, adjoint_params=tuple(adjoint_params), adjoint_options=dict(norm="seminorm"), **kwargs
+                func, s0, t, adjoint_params=tuple(adjoint_params), adjoint_options=adjoint_options, **kwargs
             )
         else:
             out = torchdiffeq.odeint(func, s0, t, **kwargs)
