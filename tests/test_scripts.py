@@ -82,25 +82,19 @@ def test_pendulum_accuracy_tiny(capsys):
 
 
 def test_pendulum_speed_tiny(capsys):
-    load("experiments/benchmarks/pendulum_speed.py").main(["--t-end", "0.5", "--repeats", "1", "--micro-calls", "50"])
+    load("experiments/benchmarks/pendulum_speed.py").main(["--t-end", "0.5", "--repeats", "1", "--big", "8", "--loop-sample", "2"])
     out = capsys.readouterr().out
-    assert out.startswith("elastic pendulum, t_end=0.5 s")
-    for head in ("(a) one forward simulation (values only)", "what limits (a):", "(b) value and gradient w.r.t.",
-                 "(c) 64 random designs", "\nend: load average"):
-        assert head in out, head
-    check = re.search(r"check: psi tsopt default (\S+) vs reference (\S+) \(rel\. diff\. (\S+)\)", out)
-    assert check and float(check[3]) < 1e-6, check
-    b = out.split("(b) value and gradient")[1].split("\n\n")[0].splitlines()[2:-1]
-    assert [line[:50].strip() for line in b] == [
-        "forward (scipy DOP853, default)", "fd (scipy DOP853, default, 7 designs in 1 solve)",
-        "forward (torchdiffeq dopri8)", "backprop (torchdiffeq dopri8)", "adjoint (torchdiffeq dopri8)"]
-    for line in b:
-        reps, median, ratio, _target, psi_err, grad_err = floats(line[50:])
-        assert reps == 1 and median > 0 and ratio > 0 and psi_err < 1e-5 and grad_err < 1e-3, line
-    assert "failed designs in the batch: 0;" in out
-    acc = re.search(r"over the 16 looped designs (\S+) \(values\), (\S+) \(forward solve\)", out)
-    assert acc and float(acc[1]) < 1e-5 and float(acc[2]) < 1e-5, acc
-
+    assert out.startswith("load average at start") and "\nload average at end" in out
+    rows = {line[:46].strip(): line for line in out.splitlines() if " target <= " in line}
+    assert list(rows) == ["one forward (values)", "value + gradient (c, d, k), forward sens.",
+                          "torchdiffeq dopri8 rtol 1e-8, one forward", "64 designs, values, per design",
+                          "8 designs, forward sens., per design"]
+    for line in rows.values():
+        err_ts, err_ref = (float(v) for v in line.split(":")[1].split()[1:3])
+        assert err_ts < 1e-5 and err_ref < 1e-5, line  # every row is as accurate as its reference
+    assert "max |psi_batch - psi_solo| = 0.0e+00" in out
+    adjoint = re.search(r"adjoint gradient error at rtol 1e-8: (\S+)", out)
+    assert adjoint and float(adjoint[1]) < 1e-7
 
 def test_tss_speed_tiny(capsys):
     load("experiments/benchmarks/tss_speed.py").main(

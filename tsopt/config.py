@@ -140,6 +140,8 @@ class MLflowConf:
     _target_: str = "tsopt.tracking.MLflowTracker"
     uri: Optional[str] = None  # None: sqlite store outputs/mlflow.db below the working directory
     experiment: str = "tsopt"
+    retry_s: float = 60.0  # how long a call retries while the SQLite store is locked by another process
+    connect_timeout_s: float = 3.0  # an http(s) tracking server not answering within this is skipped
 
 
 @dataclass
@@ -166,6 +168,7 @@ class Config:
     analysis: Optional[Any] = None
     tracking: Any = None
     resume: Any = False  # true: continue the checkpoint in the run dir; a path: continue that run
+    overwrite: bool = False  # true: replace a completed run (results.json) in the run dir instead of refusing
     checkpoint_every: int = 10  # CMA-ES generations between checkpoints (L-BFGS-B: every iteration)
     experiment_name: str = "single"
     device: str = "cpu"

@@ -1,41 +1,33 @@
-"""Speed of tsopt on the elastic pendulum, as ratios measured in one run.
+"""Speed and accuracy of tsopt's simulation engine on the elastic pendulum (issue 9's table).
 
-Every timing is the median of interleaved repeats (``time.perf_counter``, wall clock) and is
-printed beside its denominator measured in the same section of the same run:
+Every row is a ratio of two wall times (``time.perf_counter``, median of interleaved
+repeats) measured in the same section of one run, beside its reference, with the accuracy
+of both against a tight solve (DOP853 rtol 1e-12 / atol 1e-14, each design alone):
 
-(a) one forward simulation, ``simulate(system, criterion)`` with tsopt's defaults, and one with
-    torchdiffeq dopri8, each as a ratio to a plain scipy reference: eqs. (33)-(34) written with
-    python floats, theta^2 as a 5th state, ``solve_ivp`` DOP853 at tsopt's default rtol/atol,
-    from the same initial state (taken from ``ElasticPendulum.initial_state``).
-(b) value and gradient w.r.t. (c, d, k) (``DesignSpace`` of the global concept,
-    ``value_and_grad``) for each method, as a ratio to one tsopt default forward simulation.
-(c) 64 random designs in one batched solve (values; and values + gradient by forward
-    sensitivities), per design, as a ratio to a loop of the scipy reference.
+- references, independent of tsopt: ``scipy.integrate.solve_ivp`` DOP853 at tsopt's default
+  tolerance on eqs. (33)-(34) written out here once more, with the right-hand side compiled by
+  numba ("numba"), or on python floats ("numpy"); the forward-sensitivity reference integrates
+  [x, q, S, S_q] with the tangents by the complex step in the same numba function;
+- one forward, value + gradient (c, d, k), 64 designs (values), 1024 designs (forward
+  sensitivities; the reference loop is timed on its first ``--loop-sample`` designs, per
+  design), torchdiffeq dopri8, the adjoint's gradient error, and each batch member's error
+  against its solo solve (the issue's "within a factor 2").
 
-and what limits (a): the RHS time per evaluation, measured inside the solves, times nfev.
+GPU rows (torchdiffeq dopri8, 1024 and 16384 designs) run only where CUDA is available.
 
-    PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py           # ~2-3.5 min here, t_end=100 s
-    PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py --quick   # t_end=10 s smoke run
-    PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py [--quick] [--dopri8-rtol 1e-8] [--t-end T]
-        [--repeats N] [--micro-calls N]
-``--t-end`` overrides the horizon (default 100 s, 10 s with ``--quick``), ``--repeats`` sets every timed
-row's repeat count (default 7/3/2 for fast/mid/slow rows, 3/3/1 with ``--quick``), ``--micro-calls``
-the calls per loop of the isolated-piece timings (default 20000, 2000 with ``--quick``); small values
-make a smoke run.
+    PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py           # ~2-4 min here, t_end=100 s
+    PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py --t-end 10 --repeats 1   # smoke run
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
-import importlib
-import inspect
 import math
 import os
 import statistics
 import time
-from collections.abc import Callable
 
+import numba
 import numpy as np
 import scipy.integrate
 import torch
@@ -43,343 +35,252 @@ import torch
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.integrate import Solver, simulate
 from tsopt.params import DesignSpace
-from tsopt.sensitivity import full_params, value_and_grad
+from tsopt.sensitivity import value_and_grad
 from tsopt.systems.pendulum import ElasticPendulum
 
-tsim = importlib.import_module("tsopt.integrate.backends")
 DEFAULT = Solver()
-#: torchdiffeq dopri8 at the tolerance that pendulum_accuracy.py finds at least as accurate
-#: as dopri5 at rtol 1e-8 / atol 1e-10 (see README.md); override with --dopri8-rtol.
-DOPRI8_RTOL = 1e-8
-N_DESIGNS = 64
-TARGETS = {"vg": 2.0, "batch": 0.5, "forward": 5.0}
+DOPRI8 = Solver("torchdiffeq", "dopri8", 1e-8, 1e-10)
+TIGHT = Solver("numba", "DOP853", 1e-12, 1e-14)
+EPS = 1e-20
+#: issue 9's targets: ratio of tsopt's time to the reference's (per design for batches)
+TARGETS = {"forward": 1.5, "vg": 2.0, "batch64": 0.1, "batch1024": 0.25, "dopri8": 3.0}
 
 
-# -- the plain scipy reference ----------------------------------------------------------------
-def reference_problem(system: ElasticPendulum, design: dict[str, float]):
-    """RHS of eqs. (33)-(34) + theta^2 on python floats, and the initial state ``(5,)``."""
-    values = {k: torch.tensor(float(v), dtype=torch.float64) for k, v in design.items()}
-    p = system.prepare(values)
-    x0 = system.initial_state(p).detach().numpy().reshape(-1)  # identical start to tsopt's
+# -- the independent references ------------------------------------------------------------------
+@numba.njit
+def _rhs(y, g, k, cm, l0, dm):
+    theta, r, theta_dot, r_dot = y[0], y[1], y[2], y[3]
+    g_eff = g + k * theta * theta_dot  # g - u'', u'' = -k theta theta' (eq. 34)
+    return (theta_dot, r_dot, (-2.0 * r_dot * theta_dot - g_eff * np.sin(theta)) / r,
+            theta_dot * theta_dot * r + g_eff * np.cos(theta) - cm * (r - l0) - dm * r_dot, theta * theta)
+
+
+@numba.njit
+def numba_values(t, y, g, k, cm, l0, dm):
+    out = np.empty(5)
+    a = _rhs(y, g, k, cm, l0, dm)
+    for i in range(5):
+        out[i] = a[i]
+    return out
+
+
+@numba.njit
+def numba_forward(t, y, g, m, c, d, k, r_eq):
+    """[x, q, S (3 x 4), S_q (3)]' for p = (c, d, k), tangents by the complex step."""
+    out = np.empty(20)
+    for j in range(3):
+        cj = c + (1j * EPS if j == 0 else 0.0)
+        dj = d + (1j * EPS if j == 1 else 0.0)
+        kj = k + (1j * EPS if j == 2 else 0.0)
+        z = np.empty(4, dtype=np.complex128)
+        for i in range(4):
+            z[i] = complex(y[i], EPS * y[5 + 4 * j + i])
+        a = _rhs(z, g, kj, cj / m, r_eq - m * g / cj, dj / m)
+        if j == 0:
+            for i in range(5):
+                out[i] = a[i].real
+        for i in range(4):
+            out[5 + 4 * j + i] = a[i].imag / EPS
+        out[17 + j] = a[4].imag / EPS
+    return out
+
+
+def reference_start(system, design):
+    """tsopt's initial state and its sensitivity (the start depends on c), as the reference's
+    initial condition: the references check the integration, not eq. (42)."""
+    p = system.prepare({k: torch.tensor(float(v), dtype=torch.float64) for k, v in design.items()})
+    x0 = system.initial_state(p).detach().numpy().reshape(-1)
+    dr0_dc = float(torch.autograd.functional.jacobian(
+        lambda c: system.initial_state(system.prepare({**p, "c": c}))[0, 1], p["c"].detach()))
+    return x0, dr0_dc
+
+
+def ref_values(system, design, numpy_rhs=False):
+    x0, _ = reference_start(system, design)
     m, g = system.m, system.g
-    c, d, k, l0 = (float(p[name].detach()) for name in ("c", "d", "k", "l0"))
-    cm, dm = c / m, d / m
+    c, d, k = (float(design[n]) for n in "cdk")
+    args = (g, k, c / m, system.r_eq - m * g / c, d / m)
+    if numpy_rhs:
+        gg, kk, cm, l0, dm = args
 
-    def rhs(t, y):
-        theta, r, theta_dot, r_dot, _ = y.tolist()
-        # M = diag(m r^2, m); k = [2 m r r' theta', -m r theta'^2];
-        # q = [-m r g_eff sin(theta), m g_eff cos(theta) - c (r - l0) - d r'], eq. (33),
-        # with g_eff = g - u'' and u'' = -k theta theta' (eq. 34)
-        g_eff = g + k * theta * theta_dot
-        theta_dd = (-2.0 * r_dot * theta_dot - g_eff * math.sin(theta)) / r
-        r_dd = theta_dot * theta_dot * r + g_eff * math.cos(theta) - cm * (r - l0) - dm * r_dot
-        return [theta_dot, r_dot, theta_dd, r_dd, theta * theta]
-
-    return rhs, np.concatenate([x0, [0.0]])
-
-
-def reference_solve(system, design, rtol=DEFAULT.rtol, atol=DEFAULT.atol):
-    rhs, y0 = reference_problem(system, design)
-    sol = scipy.integrate.solve_ivp(rhs, (0.0, float(system.t_end)), y0, method="DOP853", rtol=rtol, atol=atol)
-    assert sol.success, sol.message
-    return float(sol.y[4, -1]), sol.nfev
+        def fun(t, y):
+            theta, r, theta_dot, r_dot, _ = y.tolist()
+            g_eff = gg + kk * theta * theta_dot
+            return [theta_dot, r_dot, (-2.0 * r_dot * theta_dot - g_eff * math.sin(theta)) / r,
+                    theta_dot * theta_dot * r + g_eff * math.cos(theta) - cm * (r - l0) - dm * r_dot, theta * theta]
+    else:
+        def fun(t, y):
+            return numba_values(t, y, *args)
+    sol = scipy.integrate.solve_ivp(fun, (0.0, float(system.t_end)), np.concatenate([x0, [0.0]]), method="DOP853",
+                                    rtol=DEFAULT.rtol, atol=DEFAULT.atol)
+    return float(sol.y[4, -1])
 
 
-# -- timing -------------------------------------------------------------------------------------
-def bench(rows: dict[str, tuple[Callable, int]]) -> tuple[dict[str, float], dict[str, int], dict]:
-    """Interleaved rounds: round i runs every row whose repeat count exceeds i.
+def ref_forward(system, design):
+    x0, dr0_dc = reference_start(system, design)
+    c, d, k = (float(design[n]) for n in "cdk")
+    y0 = np.zeros(20)
+    y0[:4] = x0
+    y0[5 + 1] = dr0_dc  # dS_r/dc at t = 0
 
-    Returns medians (s), repeat counts and the last result of each row.
-    """
+    def fun(t, y):
+        return numba_forward(t, y, system.g, system.m, c, d, k, system.r_eq)
+
+    sol = scipy.integrate.solve_ivp(fun, (0.0, float(system.t_end)), y0, method="DOP853",
+                                    rtol=DEFAULT.rtol, atol=DEFAULT.atol)
+    return float(sol.y[4, -1]), sol.y[17:20, -1].copy()
+
+
+# -- helpers ----------------------------------------------------------------------------------------
+def bench(rows: dict, repeats: int) -> tuple[dict, dict]:
+    """Interleaved rounds; medians (s) and each row's last result."""
     times = {k: [] for k in rows}
     last = {}
-    for i in range(max(n for _, n in rows.values())):
-        for name, (fn, n) in rows.items():
-            if i < n:
-                t0 = time.perf_counter()
-                last[name] = fn()
-                times[name].append(time.perf_counter() - t0)
-    return ({k: statistics.median(v) for k, v in times.items()}, {k: len(v) for k, v in times.items()}, last)
-
-
-class Instrument:
-    """Times every RHS call inside solve_ivp (scipy path) and _Extended.forward (torch path).
-
-    Monkeypatches ``tsopt.integrate.backends.solve_ivp`` / ``Extended.forward`` for one call only;
-    tsopt itself is unchanged. The two perf_counter calls add ~0.1 us per RHS call.
-    """
-
-    def __init__(self):
-        self.rhs_s = 0.0
-        self.calls = 0
-        self.solver_s = 0.0
-
-    def wrap_rhs(self, fun):
-        def timed(t, y):
-            t0 = time.perf_counter()
-            out = fun(t, y)
-            self.rhs_s += time.perf_counter() - t0
-            self.calls += 1
-            return out
-        return timed
-
-    def solve_ivp(self, fun, *args, **kwargs):
-        t0 = time.perf_counter()
-        sol = scipy.integrate.solve_ivp(self.wrap_rhs(fun), *args, **kwargs)
-        self.solver_s += time.perf_counter() - t0
-        return sol
-
-    def run_tsopt(self, fn, torch_path: bool = False):
-        orig_ivp, orig_fwd = tsim.solve_ivp, tsim.Extended.forward
-        inst = self
-
-        def fwd(module, t, s):
-            t0 = time.perf_counter()
-            out = orig_fwd(module, t, s)
-            inst.rhs_s += time.perf_counter() - t0
-            inst.calls += 1
-            return out
-
-        if torch_path:
-            tsim.Extended.forward = fwd
-        else:
-            tsim.solve_ivp = self.solve_ivp
-        try:
-            t0 = time.perf_counter()
-            fn()
-            return time.perf_counter() - t0
-        finally:
-            tsim.solve_ivp, tsim.Extended.forward = orig_ivp, orig_fwd
-
-
-def micro(fn, n: int, repeats: int = 5) -> float:
-    """Median seconds per call of ``fn()`` over ``repeats`` loops of ``n`` calls."""
-    ts = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        ts.append((time.perf_counter() - t0) / n)
-    return statistics.median(ts)
-
-
-def us(s: float) -> str:
-    return f"{s * 1e6:7.1f} us"
+        for name, fn in rows.items():
+            t0 = time.perf_counter()
+            last[name] = fn()
+            times[name].append(time.perf_counter() - t0)
+    return {k: statistics.median(v) for k, v in times.items()}, last
 
 
 def verdict(ratio: float, target: float) -> str:
-    return "meets" if ratio <= target else "MISSES"
+    return f"target <= {target:g}x: " + ("meets" if ratio <= target else "MISSES")
 
 
-
-def provenance(start: dict | None = None) -> tuple[str, dict]:
-    """Load average and hashes of the tsopt sources on disk (the tree is not committed).
-
-    With ``start`` (the hashes printed at the start, i.e. of the sources this run imported),
-    says whether the files changed on disk during the run.
-    """
-    root = os.path.dirname(importlib.import_module("tsopt").__file__)
-    # the file that defines ElasticPendulum (systems/pendulum.py, or wherever the model moved)
-    model = os.path.relpath(inspect.getsourcefile(ElasticPendulum), root)
-    h = {f: hashlib.sha1(open(os.path.join(root, f), "rb").read()).hexdigest()[:10]
-         for f in ("integrate/simulation.py", "integrate/forward.py", "integrate/backends.py", "sensitivity.py", model)}
-    text = f"load average {os.getloadavg()[0]:.2f} (2 cores); tsopt sources sha1 {h}"
-    if start is not None:
-        changed = [f for f in h if h[f] != start[f]]
-        text += f"; changed on disk during the run (this run used the start versions): {changed}" if changed else "; unchanged"
-    return text, h
+def designs(n: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    """Random designs inside Table 3's bounds that keep r > r_min (collapsing ones redrawn)."""
+    rng = np.random.default_rng(seed)
+    out = {"c": [], "d": [], "k": []}
+    system = ElasticPendulum(t_end=10.0)
+    while len(out["c"]) < n:
+        cand = {"c": rng.uniform(10, 40, 256), "d": rng.uniform(0.1, 10, 256), "k": rng.uniform(-4, 4, 256)}
+        tr = simulate(system, SquaredStateIntegral("theta"), {k: torch.tensor(v) for k, v in cand.items()})
+        for i in np.flatnonzero(~tr.failed.numpy()):
+            for key in out:
+                out[key].append(cand[key][i])
+    return {k: torch.tensor(v[:n], dtype=torch.float64) for k, v in out.items()}
 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="t_end=10 s and fewer repeats (smoke run)")
-    ap.add_argument("--dopri8-rtol", type=float, default=DOPRI8_RTOL, help="dopri8 rtol (atol = rtol/100)")
-    ap.add_argument("--t-end", type=float, default=None, help="horizon in s (default 100; 10 with --quick)")
-    ap.add_argument("--repeats", type=int, default=None,
-                    help="repeats of every timed row (default 7/3/2 for fast/mid/slow rows; 3/3/1 with --quick)")
-    ap.add_argument("--micro-calls", type=int, default=None,
-                    help="calls per loop of the isolated-piece timings (default 20000; 2000 with --quick)")
+    ap.add_argument("--t-end", type=float, default=100.0, help="horizon in s (default 100)")
+    ap.add_argument("--repeats", type=int, default=5, help="repeats of the fast rows (default 5; slow rows 1-3)")
+    ap.add_argument("--big", type=int, default=1024, help="designs of the large forward-sensitivity batch")
+    ap.add_argument("--loop-sample", type=int, default=16, help="designs of the reference loop timed for --big")
     args = ap.parse_args(argv)
-    torch.set_num_threads(1)  # tiny tensors: intra-op threads only add overhead
-    quick = args.quick
-    t_end = args.t_end if args.t_end is not None else (10.0 if quick else 100.0)
-    # repeats per row: fast = ~1 s rows, mid = torchdiffeq / batched rows, slow = backprop, adjoint
-    R = dict(fast=3, mid=3, slow=1) if quick else dict(fast=7, mid=3, slow=2)
-    if args.repeats is not None:
-        R = dict.fromkeys(R, args.repeats)
-    system = ElasticPendulum(t_end=t_end)
-    criterion = SquaredStateIntegral("theta")
-    dopri8 = Solver("torchdiffeq", "dopri8", args.dopri8_rtol, args.dopri8_rtol / 100)
-    nominal = {k: float(getattr(system, k).nominal) for k in ("c", "d", "k")}
+    torch.set_num_threads(1)
+    print(f"load average at start {os.getloadavg()[0]:.2f} (2 cores); numba threads {numba.get_num_threads()}; "
+          f"t_end = {args.t_end:g} s, DOP853 rtol {DEFAULT.rtol:g} / atol {DEFAULT.atol:g}")
+    system = ElasticPendulum(t_end=args.t_end)
+    crit = SquaredStateIntegral("theta")
     space = DesignSpace.for_concept(system, "global")
-    u0 = space.start()
-    print(f"elastic pendulum, t_end={t_end:g} s, psi = int theta^2 dt, nominal design {nominal}; "
-          f"torch threads = {torch.get_num_threads()}")
-    print(f"tsopt default solver: {DEFAULT.backend} {DEFAULT.method} rtol={DEFAULT.rtol:g} atol={DEFAULT.atol:g}; "
-          f"torchdiffeq: dopri8 rtol={dopri8.rtol:g} atol={dopri8.atol:g}")
-    print("all times: median wall time (time.perf_counter) of interleaved repeats in this run; ratios within a section")
-    prov_text, prov = provenance()
-    print("start:", prov_text)
+    u = space.start()
+    nominal = {"c": 20.0, "d": 1.0, "k": 1.0}
+    nominal_t = {k: torch.tensor(v, dtype=torch.float64) for k, v in nominal.items()}
+    tight = simulate(system, crit, nominal_t, solver=TIGHT, sensitivity="forward", wrt=["c", "d", "k"])
+    psi_ref = float(tight.psi[0])
+    g_ref = np.array([float(tight.dpsi[k][0]) for k in "cdk"])
+    # warm-up: compile/load kernels outside the timings
+    simulate(system, crit, nominal_t)
+    value_and_grad(system, crit, space, u)
+    ref_values(system, nominal), ref_forward(system, nominal)
 
-    # warm-up: first calls pay lazy imports and allocations
-    warm = ElasticPendulum(t_end=1.0)
-    simulate(warm, criterion)
-    simulate(warm, criterion, solver=dopri8)
-    value_and_grad(warm, criterion, DesignSpace.for_concept(warm, "global"), u0, solver=dopri8, method="backprop")
-    reference_solve(warm, nominal)
+    def rel(a, b):
+        return float(np.max(np.abs(np.asarray(a) - b) / np.abs(b)))
 
-    # -- (a) one forward simulation -----------------------------------------------------------
-    rows = {
-        "scipy reference (python-float RHS, DOP853)": (lambda: reference_solve(system, nominal), R["fast"]),
-        "tsopt simulate() defaults (scipy DOP853, numpy RHS)": (lambda: simulate(system, criterion), R["fast"]),
-        f"tsopt simulate() torchdiffeq dopri8 rtol={dopri8.rtol:g}": (lambda: simulate(system, criterion, solver=dopri8), R["mid"]),
-    }
-    med, reps, last = bench(rows)
-    names = list(rows)
-    t_ref, t_fwd = med[names[0]], med[names[1]]
-    psi_ref, nfev_ref = last[names[0]]
-    tr_def, tr_d8 = last[names[1]], last[names[2]]
-    print("\n(a) one forward simulation (values only)")
-    print(f"{'row':58s} {'reps':>4s} {'median':>8s} {'nfev':>6s} {'ratio to ref':>12s}")
-    nfevs = [nfev_ref, tr_def.nfev, tr_d8.nfev]
-    for name, nf in zip(names, nfevs):
-        print(f"{name:58s} {reps[name]:4d} {med[name]:7.3f}s {nf:6d} {med[name] / t_ref:12.2f}")
-    r_fwd = t_fwd / t_ref
-    print(f"target: one forward within {TARGETS['forward']:g}x of scipy -> default {r_fwd:.2f}x "
-          f"({verdict(r_fwd, TARGETS['forward'])}); dopri8 {med[names[2]] / t_ref:.2f}x")
-    print(f"check: psi tsopt default {float(tr_def.psi[0]):.15g} vs reference {psi_ref:.15g} "
-          f"(rel. diff. {abs(float(tr_def.psi[0]) - psi_ref) / psi_ref:.1e}); dopri8 {float(tr_d8.psi[0]):.15g}")
+    lines = []
 
-    # -- what limits (a): RHS cost x nfev ---------------------------------------------------------
-    ref_rhs, y0 = reference_problem(system, nominal)
-    parts = {"tsopt": [], "ref": [], "d8": []}
-    for _ in range(R["mid"]):
-        ins = Instrument()
-        total = ins.run_tsopt(lambda: simulate(system, criterion))
-        parts["tsopt"].append((total, ins.solver_s, ins.rhs_s, ins.calls))
-        ins = Instrument()
-        t0 = time.perf_counter()
-        scipy.integrate.solve_ivp(ins.wrap_rhs(ref_rhs), (0.0, t_end), y0, method="DOP853", rtol=DEFAULT.rtol, atol=DEFAULT.atol)
-        dt = time.perf_counter() - t0
-        parts["ref"].append((dt, dt, ins.rhs_s, ins.calls))
-    ins = Instrument()
-    total = ins.run_tsopt(lambda: simulate(system, criterion, solver=dopri8), torch_path=True)
-    parts["d8"].append((total, total, ins.rhs_s, ins.calls))
-    md = {k: [statistics.median(col) for col in zip(*v)] for k, v in parts.items()}
-    # isolated pieces of the numpy path, for one design (arrays of shape (1, .))
-    p_np = {k: v.detach().numpy() for k, v in system.prepare(system.values()).items()}
-    x1 = y0[None, :4].copy()
-    f1 = system.rhs(0.0, x1, p_np)
-    out1 = np.concatenate([f1, criterion.integrand(0.0, x1, f1, p_np)], axis=-1)
-    n_micro = args.micro_calls or (2000 if quick else 20000)
-    t_sys_rhs = micro(lambda: system.rhs(0.0, x1, p_np), n_micro)
-    t_integrand = micro(lambda: criterion.integrand(0.0, x1, f1, p_np), n_micro)
-    t_valid_where = micro(lambda: np.where(system.valid(x1, p_np)[..., None], out1, 0.0), n_micro)
-    t_concat = micro(lambda: np.concatenate([f1, out1[:, 4:]], axis=-1), n_micro)
-    cols = [x1[..., i] for i in range(4)]
-    t_stack = micro(lambda: np.stack(cols, axis=-1), n_micro)  # how ElasticPendulum.rhs assembles its result
-    t_ref_rhs = micro(lambda: ref_rhs(0.0, y0), n_micro)
-    print(f"\nwhat limits (a): RHS time per evaluation measured inside the solves (median of {R['mid']} instrumented runs)")
-    print(f"{'':40s} {'total':>8s} {'in solver':>9s} {'RHS total':>9s} {'nfev':>6s} {'per RHS':>10s} {'rest/nfev':>10s}")
-    for label, key in (("scipy reference", "ref"), ("tsopt default (numpy path)", "tsopt"), ("tsopt torchdiffeq dopri8 (torch)", "d8")):
-        total, solver_s, rhs_s, calls = md[key]
-        print(f"{label:40s} {total:7.3f}s {solver_s:8.3f}s {rhs_s:8.3f}s {int(calls):6d} {us(rhs_s / calls):>10s} "
-              f"{us((solver_s - rhs_s) / calls):>10s}")
-    print("(in solver = inside solve_ivp for scipy, the whole call for torchdiffeq; rest/nfev = (in solver - RHS total) / nfev)")
-    ref_tot, _, ref_rhs_s, ref_calls = md["ref"]
-    ts_tot, ts_solver, ts_rhs_s, ts_calls = md["tsopt"]
-    per_ts, per_ref = ts_rhs_s / ts_calls, ref_rhs_s / ref_calls
-    print(f"tsopt numpy RHS {us(per_ts).strip()} vs python-float RHS {us(per_ref).strip()} per evaluation "
-          f"({per_ts / per_ref:.1f}x); x nfev: {ts_rhs_s:.3f}s vs {ref_rhs_s:.3f}s")
-    print(f"share of the tsopt default forward time: RHS {ts_rhs_s / ts_tot:.0%}, scipy stepping "
-          f"{(ts_solver - ts_rhs_s) / ts_tot:.0%}, outside solve_ivp (prepare/initial state/criterion) "
-          f"{(ts_tot - ts_solver) / ts_tot:.0%}")
-    print(f"predicted ratio from the RHS alone: (ref total + nfev x (tsopt RHS - ref RHS)) / ref total = "
-          f"{(ref_tot + ts_calls * per_ts - ref_calls * per_ref) / ref_tot:.2f}  (measured, instrumented: {ts_tot / ref_tot:.2f})")
-    print(f"=> the forward ratio is limited by the RHS: with the reference's per-evaluation RHS cost the tsopt "
-          f"default would be {(ts_tot - ts_calls * per_ts + ts_calls * per_ref) / ref_tot:.2f}x the reference "
-          f"(same DOP853 stepping code, nfev {int(ts_calls)} vs {int(ref_calls)})")
-    print(f"isolated numpy pieces per call (shape (1, 4)): ElasticPendulum.rhs {us(t_sys_rhs).strip()}, "
-          f"criterion.integrand {us(t_integrand).strip()}, valid + where {us(t_valid_where).strip()}, "
-          f"concatenate {us(t_concat).strip()}; of ElasticPendulum.rhs: its final np.stack of 4 (1,) arrays "
-          f"{us(t_stack).strip()}; reference rhs {us(t_ref_rhs).strip()}")
-    d8_tot, _, d8_rhs_s, d8_calls = md["d8"]
-    print(f"torchdiffeq dopri8: torch RHS {us(d8_rhs_s / d8_calls).strip()} per evaluation x {int(d8_calls)} = "
-          f"{d8_rhs_s:.3f}s of {d8_tot:.3f}s ({d8_rhs_s / d8_tot:.0%}); the rest is torchdiffeq's step logic "
-          "(eager torch ops on tiny tensors) and module-call overhead")
+    def row(name, t_ts, t_ref, target, acc_ts, acc_ref, per=""):
+        ratio = t_ts / t_ref
+        lines.append((name, t_ts, t_ref, ratio, verdict(ratio, TARGETS[target]), acc_ts, acc_ref, per))
 
-    # -- (b) value and gradient ------------------------------------------------------------------
-    def vg(method, solver=None):
-        return lambda: value_and_grad(system, criterion, space, u0, solver=solver, method=method)
+    # (a) one forward, (b) value + gradient, (e) dopri8
+    fast, last = bench({
+        "tsopt": lambda: float(simulate(system, crit, nominal_t).psi[0]),
+        "tsopt scipy": lambda: float(simulate(system, crit, nominal_t, solver=Solver(backend="scipy")).psi[0]),
+        "ref numba": lambda: ref_values(system, nominal),
+        "ref numpy": lambda: ref_values(system, nominal, numpy_rhs=True),
+        "tsopt vg": lambda: value_and_grad(system, crit, space, u),
+        "ref numba vg": lambda: ref_forward(system, nominal),
+    }, args.repeats)
+    vg = last["tsopt vg"]
+    g_ts = np.asarray(vg.grad[0]) / np.array([30.0, 9.9, 8.0])  # d psi / d u -> physical units (Table 3's ranges)
+    row("one forward (values)", fast["tsopt"], fast["ref numba"], "forward",
+        rel(last["tsopt"], psi_ref), rel(last["ref numba"], psi_ref))
+    row("value + gradient (c, d, k), forward sens.", fast["tsopt vg"], fast["ref numba vg"], "vg",
+        rel(g_ts, g_ref), rel(last["ref numba vg"][1], g_ref))
+    slow, slast = bench({
+        "dopri8": lambda: float(simulate(system, crit, nominal_t, solver=DOPRI8).psi[0]),
+        "ref numpy": lambda: ref_values(system, nominal, numpy_rhs=True),
+    }, max(1, min(3, args.repeats)))
+    row("torchdiffeq dopri8 rtol 1e-8, one forward", slow["dopri8"], slow["ref numpy"], "dopri8",
+        rel(slast["dopri8"], psi_ref), rel(slast["ref numpy"], psi_ref))
 
-    rows = {
-        "one tsopt default forward (denominator)": (lambda: simulate(system, criterion), R["fast"]),
-        "forward (scipy DOP853, default)": (vg("forward"), R["fast"]),
-        "fd (scipy DOP853, default, 7 designs in 1 solve)": (vg("fd"), R["mid"]),
-        "forward (torchdiffeq dopri8)": (vg("forward", dopri8), R["mid"]),
-        "backprop (torchdiffeq dopri8)": (vg("backprop", dopri8), R["slow"]),
-        "adjoint (torchdiffeq dopri8)": (vg("adjoint", dopri8), R["slow"]),
-    }
-    med, reps, last = bench(rows)
-    names = list(rows)
-    base = med[names[0]]
-    ref_tr = simulate(system, criterion, full_params(space, u0), solver=Solver("scipy", "DOP853", 1e-12, 1e-14),
-                      sensitivity="forward", wrt=space.names)
-    g_ref = np.array([float(ref_tr.dpsi[k][0]) for k in space.names]) * space.scale()
-    psi_ref12 = float(ref_tr.psi[0])
-    print(f"\n(b) value and gradient w.r.t. {space.names} (global concept), ratio to one tsopt default forward "
-          f"({base:.3f}s here)")
-    print(f"{'method':50s} {'reps':>4s} {'median':>8s} {'ratio':>6s} {'target':>7s} {'psi err':>8s} {'grad err':>8s}")
-    for name in names[1:]:
-        ev = last[name]
-        ratio = med[name] / base
-        perr = abs(float(ev.psi[0]) - psi_ref12) / psi_ref12
-        gerr = float(np.max(np.abs(ev.grad[0] - g_ref) / np.abs(g_ref)))
-        print(f"{name:50s} {reps[name]:4d} {med[name]:7.3f}s {ratio:6.2f} {'<=' + format(TARGETS['vg'], 'g'):>7s} "
-              f"{perr:8.1e} {gerr:8.1e}  {verdict(ratio, TARGETS['vg'])}")
-    print(f"(errors vs scipy DOP853 rtol 1e-12 forward sensitivities; grad err = max_i relative; "
-          f"denominator repeated {reps[names[0]]}x in this section)")
+    # (c) 64 designs, values; (d) big batch, forward sensitivities
+    d64 = designs(64)
+    tr64 = simulate(system, crit, d64, solver=TIGHT)
+    b64, l64 = bench({
+        "tsopt": lambda: simulate(system, crit, d64).psi.numpy(),
+        "ref loop": lambda: np.array([ref_values(system, {k: float(v[i]) for k, v in d64.items()}) for i in range(64)]),
+    }, max(1, min(3, args.repeats)))
+    row("64 designs, values, per design", b64["tsopt"] / 64, b64["ref loop"] / 64, "batch64",
+        rel(l64["tsopt"], tr64.psi.numpy()), rel(l64["ref loop"], tr64.psi.numpy()))
+    big = designs(args.big, seed=1)
+    sample = min(args.loop_sample, args.big)
+    trb = simulate(system, crit, big, solver=TIGHT, sensitivity="forward", wrt=["c", "d", "k"])
+    gb_ref = np.stack([trb.dpsi[k].numpy() for k in "cdk"], -1)
+    bb, lb = bench({
+        "tsopt": lambda: simulate(system, crit, big, sensitivity="forward", wrt=["c", "d", "k"]),
+        "ref loop": lambda: np.array([ref_forward(system, {k: float(v[i]) for k, v in big.items()})[1]
+                                      for i in range(sample)]),
+    }, 1)
+    gb = np.stack([lb["tsopt"].dpsi[k].numpy() for k in "cdk"], -1)
+    norm_err = lambda g, r: float(np.max(np.abs(g - r).max(-1) / np.abs(r).max(-1)))  # noqa: E731
+    row(f"{args.big} designs, forward sens., per design", bb["tsopt"] / args.big, bb["ref loop"] / sample,
+        "batch1024", norm_err(gb[:sample], gb_ref[:sample]), norm_err(lb["ref loop"], gb_ref[:sample]),
+        f"(reference loop timed on its first {sample} designs, errors over those; tsopt over all "
+        f"{args.big}: {norm_err(gb, gb_ref):.1e})")
 
-    # -- (c) 64 designs in one solve ----------------------------------------------------------------
-    rng = np.random.default_rng(0)
-    U = rng.random((N_DESIGNS, space.dim))
-    params = full_params(space, U)
-    designs = [{k: float(params[k][i]) for k in space.names} for i in range(N_DESIGNS)]
-    n_loop = 8 if quick else 16
-    sub = designs[:n_loop]
-    rows = {
-        f"scipy reference loop over {n_loop} of the {N_DESIGNS} designs": (lambda: [reference_solve(system, d) for d in sub], R["mid"]),
-        f"tsopt {N_DESIGNS} designs, one batched solve, values": (lambda: simulate(system, criterion, params), R["mid"]),
-        f"tsopt {N_DESIGNS} designs, one forward-sensitivity solve": (
-            lambda: simulate(system, criterion, params, sensitivity="forward", wrt=space.names), R["mid"]),
-        "one tsopt default forward, nominal design (for the last line)": (lambda: simulate(system, criterion), R["mid"]),
-    }
-    med, reps, last = bench(rows)
-    names = list(rows)
-    per_ref = med[names[0]] / n_loop
-    loop_res = last[names[0]]
-    tr_b, tr_bf = last[names[1]], last[names[2]]
-    print(f"\n(c) {N_DESIGNS} random designs (u ~ U[0,1]^3, seed 0), per design; the reference loop is timed over "
-          f"the first {n_loop} designs and divided by {n_loop}")
-    print(f"{'row':58s} {'reps':>4s} {'median':>8s} {'per design':>10s} {'nfev':>6s} {'ratio to ref':>12s} {'target':>7s}")
-    mean_nfev = statistics.mean(nf for _, nf in loop_res)
-    print(f"{names[0]:58s} {reps[names[0]]:4d} {med[names[0]]:7.3f}s {per_ref:9.4f}s {mean_nfev:6.0f} {1.0:12.2f}")
-    for name, tr in zip(names[1:], (tr_b, tr_bf)):
-        per = med[name] / N_DESIGNS
-        ratio = per / per_ref
-        tgt = TARGETS["batch"] if tr is tr_b else float("nan")
-        print(f"{name:58s} {reps[name]:4d} {med[name]:7.3f}s {per:9.4f}s {tr.nfev:6d} {ratio:12.2f} "
-              + (f"{'<=' + format(tgt, 'g'):>7s}  {verdict(ratio, tgt)}" if tr is tr_b else f"{'':>7s}  (values + gradient)"))
-    print(f"(reference nfev: mean over the {n_loop} looped designs, max {max(nf for _, nf in loop_res)}; tsopt nfev: one "
-          "batched evaluation counts once; the whole batch shares one step-size sequence)")
-    print(f"failed designs in the batch: {int(tr_b.failed.sum())}; forward-sensitivity batch per design vs one tsopt "
-          f"default forward of the nominal design ({med[names[3]]:.3f}s, {reps[names[3]]} reps, this section): "
-          f"{med[names[2]] / N_DESIGNS / med[names[3]]:.2f}")
-    diffs = [abs(float(tr_b.psi[i]) - psi) / psi for i, (psi, _) in enumerate(loop_res)]
-    print(f"accuracy of the batch: max rel. diff. of psi to the per-design reference over the {n_loop} looped designs "
-          f"{max(diffs):.1e} (values), "
-          f"{max(abs(float(tr_bf.psi[i]) - psi) / psi for i, (psi, _) in enumerate(loop_res)):.1e} (forward solve)")
-    print("\nend:", provenance(prov)[0])
+    print(f"\n{'row':46s} {'tsopt':>9s} {'reference':>9s} {'ratio':>7s}  {'verdict':24s} {'err tsopt':>9s} {'err ref':>9s}")
+    for name, a, b, r, v, ea, eb, per in lines:
+        print(f"{name:46s} {a:8.4f}s {b:8.4f}s {r:6.3f}x  {v:24s} {ea:9.1e} {eb:9.1e} {per}")
+    print("references: 'one forward', 'value + gradient', the batches: scipy DOP853 + numba RHS; dopri8: scipy DOP853 "
+          "+ python-float RHS. err: psi (values rows) or gradient (max_i relative; batches: per design, norm-wise, "
+          "worst design) against DOP853 rtol 1e-12 solo solves.")
+    print(f"old default for comparison (scipy backend, numpy RHS): one forward {fast['tsopt scipy']:.4f}s = "
+          f"{fast['tsopt scipy'] / fast['ref numba']:.2f}x the numba reference")
+
+    # each batch member as accurate as alone: error in the batch / error solo, worst member
+    solo = np.array([float(simulate(system, crit, {k: v[i] for k, v in d64.items()}).psi[0]) for i in range(16)])
+    eb = np.abs(l64["tsopt"][:16] - tr64.psi.numpy()[:16])
+    es = np.abs(solo - tr64.psi.numpy()[:16])
+    scipy64 = simulate(system, crit, {k: v[:16] for k, v in d64.items()}, solver=Solver(backend="scipy")).psi.numpy()
+    print(f"batch members vs solo solves (16 of the 64): max |psi_batch - psi_solo| = {np.max(np.abs(eb - es)):.1e} "
+          f"(each member is a solo solve); scipy's one-system batch: worst member error / solo error = "
+          f"{np.max(np.abs(scipy64 - tr64.psi.numpy()[:16]) / np.maximum(es, 1e-300)):.1f}")
+
+    # (f) adjoint gradient error
+    adj = value_and_grad(system, crit, space, u, solver=DOPRI8, method="adjoint")
+    bp = value_and_grad(system, crit, space, u, solver=DOPRI8, method="backprop")
+    g_tight = value_and_grad(system, crit, space, u, solver=TIGHT, method="forward").grad[0]
+    print(f"adjoint gradient error at rtol 1e-8: {rel(adj.grad[0], g_tight):.1e} (target <= 1e-7); "
+          f"backprop {rel(bp.grad[0], g_tight):.1e}; forward sensitivities (default) {rel(vg.grad[0], g_tight):.1e}")
+
+    if torch.cuda.is_available():
+        cuda = torch.device("cuda")
+        for n in (1024, 16384):
+            dn = {k: v.to(cuda) for k, v in designs(n, seed=2).items()}
+            simulate(system, crit, {k: v[:8] for k, v in dn.items()}, solver=DOPRI8)
+            torch.cuda.synchronize()
+            t0 = time.perf_counter()
+            simulate(system, crit, dn, solver=DOPRI8)
+            torch.cuda.synchronize()
+            dt = time.perf_counter() - t0
+            print(f"GPU {torch.cuda.get_device_name()}: dopri8 {n} designs {dt:.2f}s = {n / dt:.0f} designs/s")
+    else:
+        print("GPU rows: no CUDA device here (they run where torch.cuda.is_available())")
+    print(f"load average at end {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

@@ -9,18 +9,21 @@ backend has the step budget ``Solver.max_steps`` and refuses a non-finite start.
 
 from __future__ import annotations
 
+import functools
+import weakref
 from collections.abc import Mapping
 
 import numpy as np
 import torch
 import torchdiffeq
 from scipy.integrate import solve_ivp
+from threadpoolctl import ThreadpoolController
 from torch import nn
 
 from tsopt.dynamics.base import namespace
 from tsopt.integrate import compiled
 from tsopt.integrate.solver import Solver
-from tsopt.integrate.trace import TraceError, TracedModel, trace
+from tsopt.integrate.trace import TracedModel, TraceError, trace
 
 #: torchdiffeq's adaptive methods, which take the ``max_num_steps`` option
 _TORCHDIFFEQ_ADAPTIVE = ("dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun")
@@ -35,7 +38,7 @@ def choose_backend(solver: Solver, system, criterion, p) -> tuple[str, TracedMod
     if solver.backend not in ("auto", "numba") or (solver.backend == "auto" and solver.method != "DOP853"):
         return ("scipy" if solver.backend == "auto" else solver.backend), None
     try:
-        return "numba", trace(system, criterion, p)
+        return "numba", _trace_cached(system, criterion, p)
     except TraceError as err:
         if solver.backend == "numba":
             raise ValueError(
@@ -45,8 +48,52 @@ def choose_backend(solver: Solver, system, criterion, p) -> tuple[str, TracedMod
         return "scipy", None
 
 
+def _fingerprint(module) -> tuple:
+    """What a trace may bake into the code as constants: the plain attributes (numbers,
+    strings, small containers and arrays) and buffers of the module and its submodules. A
+    changed constant is a new trace."""
+    items: list = [type(module).__qualname__]
+    for name, sub in module.named_modules():
+        for k, v in vars(sub).items():
+            if isinstance(v, (bool, int, float, str, type(None))):
+                items.append((name, k, v))
+            elif isinstance(v, (dict, list, tuple)):
+                items.append((name, k, repr(v)))
+            elif isinstance(v, np.ndarray):
+                items.append((name, k, v.shape, v.tobytes()))
+            elif isinstance(v, torch.Tensor) and not isinstance(v, nn.Parameter):
+                items.append((name, k, tuple(v.shape), v.detach().cpu().numpy().tobytes()))
+    for k, v in module.named_buffers():
+        items.append(("buffer", k, tuple(v.shape), v.detach().cpu().numpy().tobytes()))
+    return tuple(items)
+
+
+_TRACES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _trace_cached(system, criterion, p) -> TracedModel:
+    """:func:`trace`, memoized per system, criterion, parameter names and constants (a trace
+    costs ~0.7 ms, as much as a 10 s pendulum solve); a failed trace is memoized too."""
+    key = (_fingerprint(criterion), tuple(p), _fingerprint(system))
+    per_system = _TRACES.setdefault(system, {})
+    if key not in per_system:
+        try:
+            per_system[key] = trace(system, criterion, p)
+        except TraceError as err:
+            per_system[key] = err
+    hit = per_system[key]
+    if isinstance(hit, TraceError):
+        raise hit
+    return hit
+
+
 class _BudgetSpent(Exception):
     pass
+
+
+@functools.cache
+def _blas() -> ThreadpoolController:
+    return ThreadpoolController()  # inspecting the loaded libraries once costs ~10 ms
 
 
 NONFINITE_START = "non-finite initial state or right-hand side at the start"
@@ -134,10 +181,13 @@ def _solve_scipy(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver):
     if dead.all():
         return None, reasons
     try:
-        sol = solve_ivp(
-            fun, (float(t_np[0]), float(t_np[-1])), y0.reshape(-1),
-            method=solver.method, t_eval=t_np, rtol=solver.rtol, atol=solver.atol,
-        )
+        # One BLAS thread: scipy's steps are np.dot on (stages, B*n) arrays, where OpenBLAS's
+        # threads fight (issue 9: a 1024-design solve 5x slower with its default threads)
+        with _blas().limit(limits=1, user_api="blas"):
+            sol = solve_ivp(
+                fun, (float(t_np[0]), float(t_np[-1])), y0.reshape(-1),
+                method=solver.method, t_eval=t_np, rtol=solver.rtol, atol=solver.atol,
+            )
     except _BudgetSpent:
         return None, f"scipy {solver.method}: step budget spent (solver.max_steps={solver.max_steps})"
     if sol.status < 0 or sol.y.shape[1] != len(t_np):
