@@ -27,7 +27,7 @@ from tsopt.systems.pendulum import ElasticPendulum
 CONCEPTS = ("controller", "structural", "global")
 NOMINAL = {"c": 20.0, "d": 1.0, "k": 1.0}
 FREE = {"controller": {"k"}, "structural": {"c", "d"}, "global": {"c", "d", "k"}}
-TIGHT = Solver(rtol=1e-10, atol=1e-12)
+TIGHT = Solver(rtol=1e-12, atol=1e-14)  # tighter than the default (rtol 1e-10)
 #: r collapses to r_min at t ~ 6 s (the controller pumps energy in, almost no damping)
 COLLAPSING = {"c": 40.0, "d": 0.1, "k": -4.0}
 
@@ -56,9 +56,9 @@ def check_result(res, concept, optimizer, pr, may_fail=False):
     assert all(0.0 <= v <= 1.0 for v in res.x)
     assert res.feasible is True
     assert math.isfinite(res.psi) and math.isfinite(res.psi_initial)
-    # psi comes from the optimization's solves at the default rtol 3e-8 (forward-sensitivity
-    # solves for L-BFGS-B, batched value solves for CMA-ES); a separate rtol-1e-10 solve agrees
-    # to ~1e-8 (measured); 1e-5 leaves margin and still catches a psi paired with the wrong x
+    # psi comes from the optimization's solves at the default tolerance (forward-sensitivity
+    # solves for L-BFGS-B, batched value solves for CMA-ES); a separate tighter solve agrees to
+    # the tolerance; 1e-5 leaves margin and still catches a psi paired with the wrong x
     assert pr.psi_at(res.x, TIGHT) == pytest.approx(res.psi, rel=1e-5)
     assert pr.psi_at(pr.space.start(), TIGHT) == pytest.approx(res.psi_initial, rel=1e-5)
     assert res.n_simulations > 0
@@ -101,8 +101,8 @@ def test_lbfgsb_small_budget(system, concept):
     assert res.psi < 0.95 * res.psi_initial  # improves Table 3's design (measured 0.93, 0.71, 0.65)
     assert res.psi_initial == pytest.approx(0.5190340, rel=1e-6)  # psi of Table 3's design (independent scipy script: 0.51903403)
     # the reported optimum reproduces its psi: the optimization's psi comes from the forward
-    # sensitivity solve at rtol 3e-8 (default solver); a separate tight solve agrees to
-    # 1.6e-8 (measured); 1e-5 leaves margin
+    # sensitivity solve at the default tolerance; a separate tighter solve agrees to the
+    # tolerance; 1e-5 leaves margin
     assert pr.psi_at(res.x, TIGHT) == pytest.approx(res.psi, rel=1e-5)
     assert res.params == pytest.approx(pr.space.physical(res.x), rel=1e-15)
 
@@ -211,11 +211,11 @@ def test_lockstep_equals_each_run_alone(system):
     for res in together:
         ref = alone[res.concept]
         assert res.n_simulations == ref.n_simulations
-        # same seed -> same samples; only the batched solve differs (RMS error norm over the
-        # whole batch, rtol 3e-8): measured ~4e-8 relative on psi. x is a sample, so it is
-        # exact unless the ranking changes; compare x to 1e-6 and psi to 1e-6.
-        np.testing.assert_allclose(res.x, ref.x, rtol=0, atol=1e-6)
-        assert res.psi == pytest.approx(ref.psi, rel=1e-6)
+        # same seed -> same samples, and every member of the lockstep batch is solved alone
+        # (compiled backend): the results are identical, not merely close (scipy's one-system
+        # batch differed by ~4e-8 relative)
+        np.testing.assert_array_equal(res.x, ref.x)
+        assert res.psi == ref.psi
 
 
 def test_lockstep_keeps_each_concepts_frozen_parameters(system):
@@ -275,10 +275,10 @@ def test_failed_design_gets_the_penalty_and_is_counted(system):
     assert np.all(psi[[0, 2]] < 10.0)
     assert pr.n_simulations == 3 and pr.n_failed == 1
     assert pr.failure_reasons == {system.invalid_reason: 1}
-    # the other members are unaffected: each equals its solo value (rtol 3e-8 solves; the
-    # RMS norm over the batch changes the steps: measured 2.7e-8 relative; 1e-6)
+    # the other members are unaffected: each equals its solo value exactly (each member of a
+    # batch is a solo solve on the compiled backend)
     solo = pr.evaluate(U[[0, 2]])
-    np.testing.assert_allclose(psi[[0, 2]], solo, rtol=1e-6)
+    np.testing.assert_array_equal(psi[[0, 2]], solo)
     assert pr.n_failed == 1 and pr.n_simulations == 5
 
 

@@ -51,8 +51,8 @@ def test_benchmark_smoke(tmp_path):
         if r["optimizer"] == "lbfgsb":
             assert r["n_gradients"] > 0
     # the reported psi belongs to the reported design: a fresh solo solve of each run's params
-    # (not the study's own batched re-evaluation); rtol 3e-8 optimization solves against
-    # rtol 1e-10 here agree to ~1e-8 (measured), 1e-5 leaves margin
+    # (not the study's own batched re-evaluation) at rtol 1e-10; 1e-5 leaves margin for
+    # optimizations run at looser tolerances
     system = tsopt.ElasticPendulum(t_end=4.0)
     for r in runs:
         params = {k: torch.tensor([v], dtype=torch.float64) for k, v in r["params"].items()}

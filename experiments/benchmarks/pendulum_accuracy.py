@@ -49,12 +49,12 @@ DESIGNS = {
 }
 YARDSTICK = "torchdiffeq dopri5 rtol=1e-8"
 BASE = "scipy DOP853 rtol=1e-8"
-DEFAULT = "scipy DOP853 rtol=3e-8"
+DEFAULT = "scipy DOP853 rtol=1e-10"  # since issue 9 (3e-8 before: see conf/solver/default.yaml)
 
 
 def candidates() -> dict[str, Solver]:
     c = {}
-    for rtol in (1e-6, 1e-7, 3e-8, 1e-8):  # 3e-8: the default since issue 2's accuracy check
+    for rtol in (1e-6, 1e-7, 3e-8, 1e-8, 1e-10):  # 3e-8: the cheapest that passes; 1e-10: the default
         c[f"scipy DOP853 rtol={rtol:.0e}".replace("e-0", "e-")] = Solver("scipy", "DOP853", rtol, rtol / 100)
     c["scipy LSODA rtol=1e-8"] = Solver("scipy", "LSODA", 1e-8, 1e-10)
     c["scipy RK45 rtol=1e-8"] = Solver("scipy", "RK45", 1e-8, 1e-10)

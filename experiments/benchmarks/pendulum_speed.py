@@ -148,11 +148,11 @@ def verdict(ratio: float, target: float) -> str:
     return f"target <= {target:g}x: " + ("meets" if ratio <= target else "MISSES")
 
 
-def designs(n: int, seed: int = 0) -> dict[str, torch.Tensor]:
-    """Random designs inside Table 3's bounds that keep r > r_min (collapsing ones redrawn)."""
+def designs(system, n: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    """Random designs inside Table 3's bounds that keep r > r_min over the horizon (collapsing
+    ones redrawn)."""
     rng = np.random.default_rng(seed)
     out = {"c": [], "d": [], "k": []}
-    system = ElasticPendulum(t_end=10.0)
     while len(out["c"]) < n:
         cand = {"c": rng.uniform(10, 40, 256), "d": rng.uniform(0.1, 10, 256), "k": rng.uniform(-4, 4, 256)}
         tr = simulate(system, SquaredStateIntegral("theta"), {k: torch.tensor(v) for k, v in cand.items()})
@@ -218,7 +218,7 @@ def main(argv: list[str] | None = None) -> None:
         rel(slast["dopri8"], psi_ref), rel(slast["ref numpy"], psi_ref))
 
     # (c) 64 designs, values; (d) big batch, forward sensitivities
-    d64 = designs(64)
+    d64 = designs(system, 64)
     tr64 = simulate(system, crit, d64, solver=TIGHT)
     b64, l64 = bench({
         "tsopt": lambda: simulate(system, crit, d64).psi.numpy(),
@@ -226,7 +226,7 @@ def main(argv: list[str] | None = None) -> None:
     }, max(1, min(3, args.repeats)))
     row("64 designs, values, per design", b64["tsopt"] / 64, b64["ref loop"] / 64, "batch64",
         rel(l64["tsopt"], tr64.psi.numpy()), rel(l64["ref loop"], tr64.psi.numpy()))
-    big = designs(args.big, seed=1)
+    big = designs(system, args.big, seed=1)
     sample = min(args.loop_sample, args.big)
     trb = simulate(system, crit, big, solver=TIGHT, sensitivity="forward", wrt=["c", "d", "k"])
     gb_ref = np.stack([trb.dpsi[k].numpy() for k in "cdk"], -1)
@@ -270,7 +270,7 @@ def main(argv: list[str] | None = None) -> None:
     if torch.cuda.is_available():
         cuda = torch.device("cuda")
         for n in (1024, 16384):
-            dn = {k: v.to(cuda) for k, v in designs(n, seed=2).items()}
+            dn = {k: v.to(cuda) for k, v in designs(system, n, seed=2).items()}
             simulate(system, crit, {k: v[:8] for k, v in dn.items()}, solver=DOPRI8)
             torch.cuda.synchronize()
             t0 = time.perf_counter()

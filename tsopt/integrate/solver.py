@@ -38,8 +38,8 @@ class Solver:
 
     backend: str = "auto"
     method: str = "DOP853"
-    rtol: float = 3e-8
-    atol: float = 3e-10
+    rtol: float = 1e-10
+    atol: float = 1e-12
     adjoint_grid: int = 201
     max_steps: int = 1_000_000
     options: Mapping = field(default_factory=dict)
