@@ -52,9 +52,9 @@ def test_adjoint_probe_tiny(capsys):
     load("experiments/benchmarks/adjoint_probe.py").main(["--t-end", "0.5"])
     out = capsys.readouterr().out
     assert out.startswith("t_end=0.5 s, nominal design") and "grad err" in out
-    rows = ("backprop", "adjoint, adjoint_grid=201 (tsopt default)", "adjoint, adjoint_grid=201, step_t on the grid",
-            "adjoint, adjoint_grid=21", "adjoint, adjoint_grid=2")
-    lines = {line[:48].strip(): line[48:] for line in out.splitlines()}
+    rows = ("backprop", "adjoint, adjoint_grid=201 (tsopt default: steps on the grid)",
+            "adjoint, adjoint_grid=201, interpolated (before issue 9)", "adjoint, adjoint_grid=21", "adjoint, adjoint_grid=2")
+    lines = {line[:62].strip(): line[62:] for line in out.splitlines()}
     for name in rows:
         (err,) = floats(lines[name])
         # dopri8 at rtol 1e-8 vs the rtol 1e-12 reference: a wrong gradient would be off by O(1)

@@ -39,24 +39,26 @@ def main(argv: list[str] | None = None) -> None:
     grid = torch.linspace(0.0, t_end, 201, dtype=torch.float64)
     ref = simulate(system, criterion, t_eval=grid, solver=Solver("scipy", "DOP853", 1e-12, 1e-14))
     tol = dict(rtol=1e-8, atol=1e-10)
-    interp = simulate(system, criterion, t_eval=grid, solver=Solver("torchdiffeq", "dopri8", **tol))
-    stepped = simulate(system, criterion, t_eval=grid, solver=Solver("torchdiffeq", "dopri8", **tol, options={"step_t": grid}))
+    # step_t=None: torchdiffeq's own behaviour, grid points read off the dense output (the
+    # default before issue 9); tsopt's default now lands a step on every grid point
+    interp = simulate(system, criterion, t_eval=grid, solver=Solver("torchdiffeq", "dopri8", **tol, options={"step_t": None}))
+    stepped = simulate(system, criterion, t_eval=grid, solver=Solver("torchdiffeq", "dopri8", **tol))
     print(f"t_end={t_end:g} s, nominal design, dopri8 rtol 1e-8 atol 1e-10; gradient error = max_i relative "
           "vs scipy DOP853 rtol 1e-12 forward sensitivities")
     print(f"max state error on the 201-point grid: interpolated {float((interp.x - ref.x).abs().max()):.1e}, "
           f"with step_t {float((stepped.x - ref.x).abs().max()):.1e}")
     rows = [
         ("backprop", "backprop", Solver("torchdiffeq", "dopri8", **tol)),
-        ("adjoint, adjoint_grid=201 (tsopt default)", "adjoint", Solver("torchdiffeq", "dopri8", **tol)),
-        ("adjoint, adjoint_grid=201, step_t on the grid", "adjoint",
-         Solver("torchdiffeq", "dopri8", **tol, options={"step_t": grid})),
+        ("adjoint, adjoint_grid=201 (tsopt default: steps on the grid)", "adjoint", Solver("torchdiffeq", "dopri8", **tol)),
+        ("adjoint, adjoint_grid=201, interpolated (before issue 9)", "adjoint",
+         Solver("torchdiffeq", "dopri8", **tol, options={"step_t": None})),
         ("adjoint, adjoint_grid=21", "adjoint", Solver("torchdiffeq", "dopri8", **tol, adjoint_grid=21)),
         ("adjoint, adjoint_grid=2", "adjoint", Solver("torchdiffeq", "dopri8", **tol, adjoint_grid=2)),
     ]
-    print(f"{'':48s} {'grad err':>9s}")
+    print(f"{'':62s} {'grad err':>9s}")
     for name, method, solver in rows:
         ev = value_and_grad(system, criterion, space, u, solver=solver, method=method)
-        print(f"{name:48s} {float(np.max(np.abs(ev.grad[0] - g_ref) / np.abs(g_ref))):9.1e}")
+        print(f"{name:62s} {float(np.max(np.abs(ev.grad[0] - g_ref) / np.abs(g_ref))):9.1e}")
 
 
 if __name__ == "__main__":

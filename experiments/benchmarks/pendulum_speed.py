@@ -95,7 +95,7 @@ def reference_start(system, design):
     return x0, dr0_dc
 
 
-def ref_values(system, design, numpy_rhs=False):
+def ref_values(system, design, numpy_rhs=False, rtol=DEFAULT.rtol, atol=DEFAULT.atol):
     x0, _ = reference_start(system, design)
     m, g = system.m, system.g
     c, d, k = (float(design[n]) for n in "cdk")
@@ -112,7 +112,7 @@ def ref_values(system, design, numpy_rhs=False):
         def fun(t, y):
             return numba_values(t, y, *args)
     sol = scipy.integrate.solve_ivp(fun, (0.0, float(system.t_end)), np.concatenate([x0, [0.0]]), method="DOP853",
-                                    rtol=DEFAULT.rtol, atol=DEFAULT.atol)
+                                    rtol=rtol, atol=atol)
     return float(sol.y[4, -1])
 
 
@@ -200,7 +200,6 @@ def main(argv: list[str] | None = None) -> None:
         "tsopt": lambda: float(simulate(system, crit, nominal_t).psi[0]),
         "tsopt scipy": lambda: float(simulate(system, crit, nominal_t, solver=Solver(backend="scipy")).psi[0]),
         "ref numba": lambda: ref_values(system, nominal),
-        "ref numpy": lambda: ref_values(system, nominal, numpy_rhs=True),
         "tsopt vg": lambda: value_and_grad(system, crit, space, u),
         "ref numba vg": lambda: ref_forward(system, nominal),
     }, args.repeats)
@@ -212,7 +211,7 @@ def main(argv: list[str] | None = None) -> None:
         rel(g_ts, g_ref), rel(last["ref numba vg"][1], g_ref))
     slow, slast = bench({
         "dopri8": lambda: float(simulate(system, crit, nominal_t, solver=DOPRI8).psi[0]),
-        "ref numpy": lambda: ref_values(system, nominal, numpy_rhs=True),
+        "ref numpy": lambda: ref_values(system, nominal, numpy_rhs=True, rtol=DOPRI8.rtol, atol=DOPRI8.atol),
     }, max(1, min(3, args.repeats)))
     row("torchdiffeq dopri8 rtol 1e-8, one forward", slow["dopri8"], slow["ref numpy"], "dopri8",
         rel(slast["dopri8"], psi_ref), rel(slast["ref numpy"], psi_ref))
@@ -246,7 +245,7 @@ def main(argv: list[str] | None = None) -> None:
     for name, a, b, r, v, ea, eb, per in lines:
         print(f"{name:46s} {a:8.4f}s {b:8.4f}s {r:6.3f}x  {v:24s} {ea:9.1e} {eb:9.1e} {per}")
     print("references: 'one forward', 'value + gradient', the batches: scipy DOP853 + numba RHS; dopri8: scipy DOP853 "
-          "+ python-float RHS. err: psi (values rows) or gradient (max_i relative; batches: per design, norm-wise, "
+          "+ python-float RHS at dopri8's rtol 1e-8 / atol 1e-10. err: psi (values rows) or gradient (max_i relative; batches: per design, norm-wise, "
           "worst design) against DOP853 rtol 1e-12 solo solves.")
     print(f"old default for comparison (scipy backend, numpy RHS): one forward {fast['tsopt scipy']:.4f}s = "
           f"{fast['tsopt scipy'] / fast['ref numba']:.2f}x the numba reference")
