@@ -164,3 +164,13 @@ def test_kernels_are_compiled_once_per_model(pendulum):
     assert kernels(trace(pendulum, THETA, p), False) is kernels(trace(pendulum, THETA, p), False)
     other = ElasticPendulum(t_end=20.0, g=9.0)  # a model constant is compiled into the code
     assert trace(other, THETA, other.prepare(other.values())).source != trace(pendulum, THETA, p).source
+
+
+def test_an_unwritable_kernel_cache_falls_back_to_a_temporary_one(tmp_path):
+    from tsopt.integrate.compiled import _writable
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert _writable(tmp_path / "cache") == tmp_path / "cache"
+    fallback = _writable(blocker / "cache")  # cannot be created below a file
+    assert fallback != blocker / "cache" and fallback.is_dir()

@@ -53,6 +53,21 @@ def cache_dir() -> Path:
     return Path(base) / "tsopt" / "kernels"
 
 
+def _writable(directory: Path) -> Path:
+    """``directory``, created; a per-user temporary one where it cannot be written (a
+    read-only home on a cluster node): the kernels then compile once per machine and boot."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        probe = directory / f".probe-{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+        return directory
+    except OSError:
+        fallback = Path(tempfile.gettempdir()) / f"tsopt-kernels-{os.getuid()}"
+        fallback.mkdir(parents=True, exist_ok=True)
+        return fallback
+
+
 def _module_source(traced: TracedModel, forward: bool) -> str:
     binding = "f = fwd" if forward else "f = ext"
     template = _TEMPLATE.read_text()
@@ -79,9 +94,7 @@ def kernels(traced: TracedModel, forward: bool):
     name = "tsopt_kernel_" + hashlib.sha1(source.encode()).hexdigest()[:16]
     with _LOCK:
         if name not in _CACHE:
-            directory = cache_dir()
-            directory.mkdir(parents=True, exist_ok=True)
-            path = directory / f"{name}.py"
+            path = _writable(cache_dir()) / f"{name}.py"
             if not path.exists() or path.read_text() != source:
                 _write_atomic(path, source)
             spec = importlib.util.spec_from_file_location(name, path)
