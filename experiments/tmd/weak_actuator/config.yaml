@@ -40,11 +40,12 @@ sensitivity:
   fd_step: 1.0e-06
 solver:
   _target_: tsopt.Solver
-  backend: scipy
+  backend: auto
   method: DOP853
-  rtol: 3.0e-08
-  atol: 3.0e-10
+  rtol: 1.0e-10
+  atol: 1.0e-12
   adjoint_grid: 201
+  max_steps: 1000000
 tight:
   rtol: 1.0e-11
   atol: 1.0e-13
@@ -92,6 +93,7 @@ analysis: null
 tracking:
   _target_: tsopt.tracking.NullTracker
 resume: false
+overwrite: false
 checkpoint_every: 10
 experiment_name: tmd_benchmark
 device: cpu

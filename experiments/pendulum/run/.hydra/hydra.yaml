@@ -131,7 +131,7 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /tmp/regen
     config_sources:
     - path: hydra.conf
       schema: pkg
@@ -142,7 +142,7 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/experiments/pendulum/run
+    output_dir: /tmp/regen/experiments/pendulum/run
     choices:
       experiment: pendulum_benchmark
       benchmark: benchmark_schema

@@ -132,7 +132,7 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /tmp/regen
     config_sources:
     - path: hydra.conf
       schema: pkg
@@ -143,7 +143,7 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/experiments/tmd/weak_actuator
+    output_dir: /tmp/regen/experiments/tmd/weak_actuator
     choices:
       experiment: tmd_benchmark
       benchmark: benchmark_schema

@@ -134,7 +134,7 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /tmp/regen
     config_sources:
     - path: hydra.conf
       schema: pkg
@@ -145,7 +145,7 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/experiments/pendulum/seeds/2
+    output_dir: /tmp/regen/experiments/pendulum/seeds/2
     choices:
       experiment: pendulum_benchmark
       benchmark: benchmark_schema
