@@ -5,6 +5,7 @@ members end with their own reason, never a hang (issue 10's budgets)."""
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -142,6 +143,25 @@ def test_step_budget_on_every_backend(pendulum):
 def test_bad_step_budget_is_refused(value):
     with pytest.raises(ValueError, match="solver.max_steps"):
         Solver(max_steps=value)
+
+
+@pytest.mark.parametrize("value", [0, -1.0, float("inf"), "x"])
+def test_bad_wall_budget_is_refused(value):
+    with pytest.raises(ValueError, match="solver.max_wall_s"):
+        Solver(max_wall_s=value)
+
+
+def test_wall_time_budget_on_every_backend():
+    """A long horizon at a tight tolerance ends with the wall-time reason, not a hang (issue 10:
+    t_end = 1e6 gave no first evaluation in 240 s)."""
+    system = ElasticPendulum(t_end=1e6)
+    for solver, limit in ((Solver(backend="numba", rtol=1e-12, atol=1e-14, max_wall_s=0.2), 5.0),
+                          (Solver(backend="scipy", max_wall_s=0.5), 10.0),
+                          (Solver(backend="torchdiffeq", method="dopri5", max_wall_s=0.5), 10.0)):
+        t0 = time.perf_counter()
+        tr = simulate(system, THETA, solver=solver)
+        assert time.perf_counter() - t0 < limit, solver
+        assert tr.failed.item() and "wall-time budget spent" in tr.reasons[0], (solver, tr.reasons)
 
 
 def test_tuned_mass_damper_compiles_and_agrees():

@@ -120,6 +120,7 @@ class SolverConf:
     atol: float = 1e-12
     adjoint_grid: int = 201
     max_steps: int = 1_000_000
+    max_wall_s: Optional[float] = None
 
 
 @dataclass

@@ -14,12 +14,13 @@ common.py: ``select_initial_step``) with scipy's own coefficient tables; see
 """
 # ruff: noqa: F821  (ext, valid, f, N, NF are bound by the generated module this text is appended to)
 import math
+import time
 
 import numba
 import numpy as np
 from scipy.integrate._ivp import dop853_coefficients as _coef
 
-OK, INVALID, TOO_SMALL, BUDGET, NONFINITE = 0, 1, 2, 3, 4
+OK, INVALID, TOO_SMALL, BUDGET, NONFINITE, WALL = 0, 1, 2, 3, 4, 5
 _NS = _coef.N_STAGES  # 12
 _A = np.ascontiguousarray(_coef.A)  # (16, 16), rows 13..15 are the dense-output stages
 _B = np.ascontiguousarray(_coef.B)
@@ -59,7 +60,14 @@ def fwd(t, s, pc, out):
 
 
 @numba.njit(cache=True)
-def solve(y0, p, pv, t_eval, rtol, atol, max_steps, ys):
+def _now():
+    with numba.objmode(now="float64"):
+        now = time.perf_counter()
+    return now
+
+
+@numba.njit(cache=True)
+def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ys):
     """One member: writes its outputs at t_eval into ys; returns (status, nfev, steps)."""
     m = y0.shape[0]
     T = t_eval.shape[0]
@@ -107,6 +115,10 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, ys):
             for jj in range(j, T):
                 ys[jj] = np.nan
             return BUDGET, nfev, steps
+        if deadline > 0.0 and steps % 1024 == 1023 and _now() > deadline:
+            for jj in range(j, T):
+                ys[jj] = np.nan
+            return WALL, nfev, steps
         steps += 1
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
         if h_abs < min_step:
@@ -209,7 +221,7 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, ys):
 
 
 @numba.njit(cache=True, parallel=True)
-def solve_batch(Y0, P, PV, t_eval, rtol, atol, max_steps):
+def solve_batch(Y0, P, PV, t_eval, rtol, atol, max_steps, deadline):
     """Every member its own solo solve, members spread over numba's threads."""
     B, m = Y0.shape
     out = np.empty((B, t_eval.shape[0], m))
@@ -217,7 +229,7 @@ def solve_batch(Y0, P, PV, t_eval, rtol, atol, max_steps):
     nfev = np.empty(B, dtype=np.int64)
     steps = np.empty(B, dtype=np.int64)
     for b in numba.prange(B):
-        st, nf, ns = solve(Y0[b], P[b], PV[b], t_eval, rtol, atol, max_steps, out[b])
+        st, nf, ns = solve(Y0[b], P[b], PV[b], t_eval, rtol, atol, max_steps, deadline, out[b])
         status[b] = st
         nfev[b] = nf
         steps[b] = ns

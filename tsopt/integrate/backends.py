@@ -10,6 +10,7 @@ backend has the step budget ``Solver.max_steps`` and refuses a non-finite start.
 from __future__ import annotations
 
 import functools
+import time
 import weakref
 from collections.abc import Mapping
 
@@ -91,6 +92,11 @@ class _BudgetSpent(Exception):
     pass
 
 
+def _deadline(solver: Solver) -> float:
+    """``time.perf_counter()`` value at which a solve gives up (0: no wall-time budget)."""
+    return time.perf_counter() + float(solver.max_wall_s) if solver.max_wall_s else 0.0
+
+
 @functools.cache
 def _blas() -> ThreadpoolController:
     return ThreadpoolController()  # inspecting the loaded libraries once costs ~10 ms
@@ -114,10 +120,11 @@ def solve_compiled(traced: TracedModel, forward: bool, s0: torch.Tensor, P: torc
         np.ascontiguousarray(s0.detach().cpu().numpy(), dtype=np.float64),
         np.ascontiguousarray(P.detach().cpu().numpy()),
         np.ascontiguousarray(PV.detach().cpu().numpy(), dtype=np.float64),
-        t_np, float(solver.rtol), float(solver.atol), int(solver.max_steps),
+        t_np, float(solver.rtol), float(solver.atol), int(solver.max_steps), _deadline(solver),
     )
     counter[0] += int(nfev.sum())
-    reasons = [compiled.REASONS.get(int(st), "").format(max_steps=solver.max_steps) for st in status]
+    reasons = [compiled.REASONS.get(int(st), "").format(max_steps=solver.max_steps, max_wall_s=solver.max_wall_s)
+               for st in status]
     sol = torch.from_numpy(np.ascontiguousarray(out.transpose(1, 0, 2))).to(s0.device)
     return sol, reasons
 
@@ -160,11 +167,12 @@ def _solve_scipy(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver):
     shape = tuple(s0.shape)
     # The step budget as a budget of evaluations (DOP853 takes 12 per step, others fewer).
     budget = [16 * int(solver.max_steps)]
+    deadline = _deadline(solver)
     dead = np.zeros(shape[0], dtype=bool)
 
     def fun(ti, y):
         budget[0] -= 1
-        if budget[0] < 0:
+        if budget[0] < 0 or (deadline and budget[0] % 256 == 0 and time.perf_counter() > deadline):
             raise _BudgetSpent
         with np.errstate(all="ignore"):
             out = func.forward(ti, y.reshape(shape))
@@ -189,6 +197,8 @@ def _solve_scipy(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver):
                 method=solver.method, t_eval=t_np, rtol=solver.rtol, atol=solver.atol,
             )
     except _BudgetSpent:
+        if deadline and time.perf_counter() > deadline:
+            return None, f"scipy {solver.method}: wall-time budget spent (solver.max_wall_s={solver.max_wall_s})"
         return None, f"scipy {solver.method}: step budget spent (solver.max_steps={solver.max_steps})"
     if sol.status < 0 or sol.y.shape[1] != len(t_np):
         return None, f"scipy {solver.method} failed: {sol.message}"
@@ -212,6 +222,13 @@ def _solve_torchdiffeq(func, s0, t, solver: Solver, adjoint: bool, adjoint_param
         options.setdefault("step_t", t)
         adjoint_options.update(max_num_steps=options["max_num_steps"], step_t=options["step_t"])
     kwargs = dict(rtol=solver.rtol, atol=solver.atol, method=solver.method, options=options)
+    deadline = _deadline(solver)
+
+    def check_wall(module, args):
+        if time.perf_counter() > deadline:
+            raise _BudgetSpent
+
+    hook = func.register_forward_pre_hook(check_wall) if deadline else None
     try:
         if adjoint:
             out = torchdiffeq.odeint_adjoint(
@@ -221,6 +238,11 @@ def _solve_torchdiffeq(func, s0, t, solver: Solver, adjoint: bool, adjoint_param
             out = torchdiffeq.odeint(func, s0, t, **kwargs)
     except AssertionError as err:  # torchdiffeq signals step-size underflow this way
         return None, f"torchdiffeq {solver.method} failed: {err}"
+    except _BudgetSpent:
+        return None, f"torchdiffeq {solver.method}: wall-time budget spent (solver.max_wall_s={solver.max_wall_s})"
+    finally:
+        if hook is not None:
+            hook.remove()
     return out, ""
 
 

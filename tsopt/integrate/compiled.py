@@ -32,11 +32,12 @@ from pathlib import Path
 from tsopt.integrate.trace import TracedModel
 
 #: member status codes (as in _dop853_kernel) and their reasons
-OK, INVALID, TOO_SMALL, BUDGET, NONFINITE = 0, 1, 2, 3, 4
+OK, INVALID, TOO_SMALL, BUDGET, NONFINITE, WALL = 0, 1, 2, 3, 4, 5
 REASONS = {
     TOO_SMALL: "DOP853: required step size is less than spacing between numbers",
     BUDGET: "DOP853: step budget spent (solver.max_steps={max_steps})",
     NONFINITE: "non-finite initial state or right-hand side at the start",
+    WALL: "DOP853: wall-time budget spent (solver.max_wall_s={max_wall_s})",
 }
 _TEMPLATE = Path(__file__).with_name("_dop853_kernel.py")
 _CACHE: dict[tuple, object] = {}
@@ -87,7 +88,7 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 def kernels(traced: TracedModel, forward: bool):
-    """The compiled batch solver ``solve_batch(Y0, P, PV, t_eval, rtol, atol, max_steps)`` of
+    """The compiled batch solver ``solve_batch(Y0, P, PV, t_eval, rtol, atol, max_steps, deadline)`` of
     a traced model: values (``forward=False``) or forward sensitivities. Compiled once per
     model and machine (numba's disk cache), loaded once per process."""
     source = _module_source(traced, forward)

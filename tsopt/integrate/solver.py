@@ -33,6 +33,8 @@ class Solver:
         max_steps: step budget of one solve (per batch member with numba): a solve that
             needs more fails with that reason instead of running on (the shipped experiments
             take at most ~10^5 steps).
+        max_wall_s: optional wall-time budget of one solve (s; ``None``: none), checked every
+            1024 steps (numba), 256 evaluations (scipy) or step (torchdiffeq).
         options: extra torchdiffeq options (e.g. ``{"step_size": 0.01}`` for fixed-step methods).
     """
 
@@ -42,6 +44,7 @@ class Solver:
     atol: float = 1e-12
     adjoint_grid: int = 201
     max_steps: int = 1_000_000
+    max_wall_s: float | None = None
     options: Mapping = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -60,5 +63,10 @@ class Solver:
                 raise ValueError(f"solver.{key}={v} must be a finite number > 0")
         if not (isinstance(self.max_steps, int) and not isinstance(self.max_steps, bool) and self.max_steps >= 1):
             raise ValueError(f"solver.max_steps={self.max_steps!r} must be an integer >= 1")
+        if self.max_wall_s is not None and not (
+            isinstance(self.max_wall_s, (int, float)) and not isinstance(self.max_wall_s, bool)
+            and math.isfinite(self.max_wall_s) and self.max_wall_s > 0
+        ):
+            raise ValueError(f"solver.max_wall_s={self.max_wall_s!r} must be a number of seconds > 0, or null")
         if int(self.adjoint_grid) < 2:
             raise ValueError(f"solver.adjoint_grid={self.adjoint_grid} must be >= 2")
