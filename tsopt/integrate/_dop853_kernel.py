@@ -67,6 +67,18 @@ def _now():
 
 
 @numba.njit(cache=True)
+def _stages(first, last, t, y, p, h, K, ytmp):
+    """Runge-Kutta stages first..last-1 into K (scipy's rk_step loop; 13..15: dense output)."""
+    for s in range(first, last):
+        for i in range(y.shape[0]):
+            acc = 0.0
+            for r in range(s):
+                acc += K[r, i] * _A[s, r]
+            ytmp[i] = y[i] + acc * h
+        f(t + _C[s] * h, ytmp, p, K[s])
+
+
+@numba.njit(cache=True)
 def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ys):
     """One member: writes its outputs at t_eval into ys; returns (status, nfev, steps)."""
     m = y0.shape[0]
@@ -134,13 +146,7 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ys):
                 t_new = tb
             h = t_new - t
             h_abs = abs(h)
-            for s in range(1, _NS):
-                for i in range(m):
-                    acc = 0.0
-                    for r in range(s):
-                        acc += K[r, i] * _A[s, r]
-                    ytmp[i] = y[i] + acc * h
-                f(t + _C[s] * h, ytmp, p, K[s])
+            _stages(1, _NS, t, y, p, h, K, ytmp)
             for i in range(m):
                 acc = 0.0
                 for r in range(_NS):
@@ -178,13 +184,7 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ys):
             rejected = True
         # dense output at the output times in (t, t_new], scipy's Dop853DenseOutput
         if j < T and t_eval[j] <= t_new:
-            for s in range(_NS + 1, 16):
-                for i in range(m):
-                    acc = 0.0
-                    for r in range(s):
-                        acc += K[r, i] * _A[s, r]
-                    ytmp[i] = y[i] + acc * h
-                f(t + _C[s] * h, ytmp, p, K[s])
+            _stages(_NS + 1, 16, t, y, p, h, K, ytmp)
             nfev += 3
             for i in range(m):
                 dy = y_new[i] - y[i]
