@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import pickle
 import signal
 import subprocess
 import sys
@@ -140,13 +139,13 @@ def test_cmaes_resume_after_kill_equals_uninterrupted(tmp_path):
     killed = tmp_path / "killed"
     cmd = [sys.executable, "-m", "tsopt.cli", f"hydra.run.dir={killed}", *args]
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    ckpt, deadline, generations = killed / "checkpoint.pkl", time.time() + 240, 0
+    ckpt, deadline, generations = killed / "checkpoint.json", time.time() + 240, 0
     try:
         while time.time() < deadline and proc.poll() is None:
             if ckpt.exists():
                 try:
-                    states = next(iter(pickle.loads(ckpt.read_bytes())["cma"].values()), None)
-                except (EOFError, pickle.UnpicklingError):
+                    states = next(iter(json.loads(ckpt.read_bytes())["cma"].values()), None)
+                except ValueError:
                     states = None
                 generations = 0 if not states else len(states[0]["history"]) - 1
                 if generations >= 4:
@@ -258,7 +257,7 @@ def test_signal_writes_failed_json_and_a_resume_hint(tmp_path, sig):
            "optimizer.maxiter=500", "optimizer.tolx=1e-30", "optimizer.tolfun=1e-30", "checkpoint_every=1", *TINY]
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
-    while time.time() < deadline and proc.poll() is None and not (out / "checkpoint.pkl").exists():
+    while time.time() < deadline and proc.poll() is None and not (out / "checkpoint.json").exists():
         time.sleep(0.05)
     assert proc.poll() is None, "the run ended before the signal; raise maxiter"
     proc.send_signal(sig)
@@ -268,4 +267,4 @@ def test_signal_writes_failed_json_and_a_resume_hint(tmp_path, sig):
     assert "Traceback" not in err
     failed = json.loads((out / "failed.json").read_text())
     assert failed["status"] == "failed" and f"resume={out}" in failed["error"]
-    assert (out / "checkpoint.pkl").exists() and not (out / "results.json").exists()
+    assert (out / "checkpoint.json").exists() and not (out / "results.json").exists()

@@ -10,6 +10,7 @@ import hydra
 from omegaconf import DictConfig
 
 from tsopt.config import register_configs
+from tsopt.termination import Terminated, pending, raise_terminated
 
 register_configs()
 
@@ -24,18 +25,6 @@ def _message(err: BaseException) -> str:
     return text
 
 
-class Terminated(BaseException):
-    """A scheduler's SIGTERM or a user's Ctrl-C, raised where the run is so that it unwinds
-    through ``run`` (which writes failed.json) like any error. A BaseException, so that no
-    ``except Exception`` on the way swallows it."""
-
-    def __init__(self, signum: int, output_dir: str) -> None:
-        self.signum = signum
-        super().__init__(f"terminated by signal {signum} ({signal.Signals(signum).name}); resume with "
-                         f"resume={output_dir} (checkpoints: every L-BFGS-B iteration, every checkpoint_every "
-                         "CMA-ES generations)")
-
-
 @hydra.main(config_path="pkg://tsopt.conf", config_name="config", version_base=None)
 def _main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
@@ -45,7 +34,7 @@ def _main(cfg: DictConfig) -> None:
     output_dir = HydraConfig.get().runtime.output_dir
 
     def terminate(signum, frame):
-        raise Terminated(signum, output_dir)
+        raise_terminated(signum, output_dir)
 
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, terminate)
@@ -55,6 +44,9 @@ def _main(cfg: DictConfig) -> None:
         print(f"tsopt: {err}", file=sys.stderr)
         sys.exit(128 + err.signum)
     except Exception as err:
+        if (term := pending()) is not None:  # the signal surfaced as another error (compiled code)
+            print(f"tsopt: {term}", file=sys.stderr)
+            sys.exit(128 + term.signum)
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
         print(f"tsopt: error: {_message(err)}", file=sys.stderr)

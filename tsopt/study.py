@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import logging
 import os
-import pickle
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -23,8 +22,29 @@ from tsopt.optim import DesignProblem, OptimizationResult, minimize_lockstep, ps
 from tsopt.params import GROUPS, DesignSpace, design_parameters
 from tsopt.report import StudyReport, best_per_concept
 from tsopt.report import tight as tight_psi
+from tsopt.rundir import (
+    CHECKPOINT,
+    RunDirError,
+    RunDirLock,
+    check_same_config,
+    config_items,
+    empty_checkpoint,
+    load_checkpoint,
+    resume_history,
+    save_checkpoint,
+    stored_config,
+)
 from tsopt.sensitivity import check_sensitivity
-from tsopt.tracking import AbstractTracker, HistoryCSV, NullTracker, provenance, write_atomic, write_json
+from tsopt.termination import pending
+from tsopt.tracking import (
+    AbstractTracker,
+    HistoryCSV,
+    NullTracker,
+    ObservedTracker,
+    provenance,
+    write_atomic,
+    write_json,
+)
 
 log = logging.getLogger("tsopt")
 
@@ -71,20 +91,14 @@ def _label(concept: str, optimizer: str) -> str:
 
 
 class _Checkpoint:
-    """``checkpoint.pkl`` of a study: finished results and optimizer states, saved atomically."""
+    """``checkpoint.json`` of a study (data only, see :mod:`tsopt.rundir`): finished results and
+    optimizer states, tagged with the config they belong to, saved atomically."""
 
-    def __init__(self, path: Path, resume: bool) -> None:
-        self.path = path
-        self.data: dict = {"done": {}, "lbfgs": {}, "cma": {}}
-        if resume and path.exists():
-            with open(path, "rb") as fh:
-                self.data = pickle.load(fh)
-            log.info("resuming from %s: finished %s", path, sorted(self.data["done"]))
-        elif resume:
-            log.warning("resume requested but %s does not exist: starting from scratch", path)
+    def __init__(self, out: Path, data: dict) -> None:
+        self.out, self.data = out, data
 
     def save(self) -> None:
-        write_atomic(self.path, pickle.dumps(self.data))
+        save_checkpoint(self.out, self.data)
 
 
 def _run_all(cfg, system, criterion, solver, jobs, lockstep: bool, callbacks, ckpt: _Checkpoint, tracker):
@@ -101,7 +115,8 @@ def _run_all(cfg, system, criterion, solver, jobs, lockstep: bool, callbacks, ck
         if label in ckpt.data["done"]:
             results[i] = OptimizationResult(**ckpt.data["done"][label])
             continue
-        pr.callbacks = list(callbacks)
+        # history rows and tracker metrics under the run's own name (a benchmark's optimizer key)
+        pr.callbacks = [lambda c, _o, e, cb=cb, name=name: cb(c, name, e) for cb in callbacks]
         tracker.start_run(concept, name, pr.space.physical(pr.space.start()))
         if opt.lockstep:
             cma_runs.append((i, label, opt.begin(pr)))
@@ -217,40 +232,76 @@ def _check_run_settings(cfg: DictConfig) -> None:
                 raise ValueError(f"benchmark.{key}: {twice} given more than once; each runs once")
 
 
+def _preflight(cfg: DictConfig, out: Path, resume: bool) -> dict:
+    """Checks before a run writes into ``out`` (which it owns already); returns the checkpoint
+    data to start from. A refusal leaves the directory as it was."""
+    items = config_items(cfg)
+    overwrite = bool(cfg.get("overwrite", False))
+    if resume and overwrite:
+        raise RunDirError("resume and overwrite=true contradict each other: resume continues the run in the "
+                          "directory, overwrite=true replaces it; give one of them")
+    if not resume:
+        if (out / "results.json").exists() and not overwrite:
+            raise RunDirError(
+                f"{out} already holds a completed run (results.json); pass overwrite=true to replace it, "
+                f"resume={out} to continue it with the same config, or give this run its own hydra.run.dir"
+            )
+        return empty_checkpoint(items)
+    data = load_checkpoint(out)
+    if data is not None:
+        check_same_config(out, data["config"], items, "its checkpoint.json")
+        log.info("resuming from %s: finished %s", out / CHECKPOINT, sorted(data["done"]))
+    else:
+        stored = stored_config(out)
+        if stored is not None:
+            check_same_config(out, stored, items, "its config.yaml")
+        log.warning("resume requested but %s does not exist: starting from scratch", out / CHECKPOINT)
+        data = empty_checkpoint(items)
+    if cfg.analysis is None:
+        resume_history(out / "history.csv", data)
+    return data
+
+
 def run(cfg: DictConfig, output_dir: str | os.PathLike | None = None) -> dict:
     """Run the study a config describes; write results into ``output_dir`` (Hydra's run dir).
 
-    ``resume=true`` continues the study whose ``checkpoint.pkl`` is in the output directory
-    (e.g. ``hydra.run.dir=<old run>``); ``resume=<dir>`` continues the one in ``<dir>``.
+    ``resume=true`` continues the study whose ``checkpoint.json`` is in the output directory
+    (e.g. ``hydra.run.dir=<old run>``); ``resume=<dir>`` continues the one in ``<dir>``; the
+    config must be the one that run had (:mod:`tsopt.rundir`). A directory holding a completed
+    run is refused unless ``overwrite=true``, one that another process runs in always.
     Returns the ``results.json`` content.
     """
     log.setLevel(logging.INFO if cfg.progress else logging.WARNING)
     resume_dir = _resume_dir(cfg)
     if resume_dir is not None and not resume_dir.is_dir():
         raise ValueError(f"resume={resume_dir}: no such run directory; give the directory of the run to continue "
-                         "(the one holding its checkpoint.pkl), or resume=true with hydra.run.dir=<it>")
+                         f"(the one holding its {CHECKPOINT}), or resume=true with hydra.run.dir=<it>")
     out = _output_dir(resume_dir if resume_dir is not None else output_dir)
     resume = resume_dir is not None or cfg.resume is True
-    for stale in ("failed.json",):
-        if (out / stale).exists():
-            (out / stale).unlink()
-    write_atomic(out / "config.yaml", OmegaConf.to_yaml(cfg))
-    seeds = {k: v.seed for k, v in (cfg.benchmark.optimizer_configs.items() if cfg.benchmark else
-                                    [("optimizer", cfg.optimizer)] if cfg.optimizer is not None else [])
-             if v is not None and "seed" in v}
-    write_json(out / "provenance.json", provenance(cfg, seeds))
-    try:
-        _check_run_settings(cfg)
-        torch.set_num_threads(int(cfg.threads))
-        if cfg.analysis is not None:
-            return get_method(str(cfg.analysis.fn))(cfg, out)
-        return _optimize(cfg, out, resume)
-    except BaseException as err:
-        write_json(out / "failed.json", {"status": "failed", "error": f"{type(err).__name__}: {err}"})
-        raise
+    with RunDirLock(out):
+        data = _preflight(cfg, out, resume)
+        # from here on the directory is this run's: no record of an earlier run may stand beside it
+        stale = ["failed.json", "results.json"] + ([] if resume else [CHECKPOINT, "checkpoint.pkl"])
+        for name in stale:
+            (out / name).unlink(missing_ok=True)
+        write_atomic(out / "config.yaml", OmegaConf.to_yaml(cfg))
+        seeds = {k: v.seed for k, v in (cfg.benchmark.optimizer_configs.items() if cfg.benchmark else
+                                        [("optimizer", cfg.optimizer)] if cfg.optimizer is not None else [])
+                 if v is not None and "seed" in v}
+        write_json(out / "provenance.json", provenance(cfg, seeds))
+        try:
+            _check_run_settings(cfg)
+            torch.set_num_threads(int(cfg.threads))
+            if cfg.analysis is not None:
+                return get_method(str(cfg.analysis.fn))(cfg, out)
+            return _optimize(cfg, out, data, resume)
+        except BaseException as err:
+            reason = pending() or err  # a signal inside compiled code arrives as a SystemError
+            write_json(out / "failed.json", {"status": "failed", "error": f"{type(reason).__name__}: {reason}"})
+            raise
 
 
-def _optimize(cfg: DictConfig, out: Path, resume: bool) -> dict:
+def _optimize(cfg: DictConfig, out: Path, data: dict, resume: bool) -> dict:
     system, criterion, solver, tight = build(cfg)
     bench = cfg.benchmark
     if bench is not None:
@@ -270,10 +321,12 @@ def _optimize(cfg: DictConfig, out: Path, resume: bool) -> dict:
             raise ValueError("no optimizer selected: add optimizer=lbfgsb|slsqp|cmaes")
         jobs = [(cfg.concept.name, list(cfg.concept.groups), None, cfg.optimizer)]
         lockstep = False
-    tracker: AbstractTracker = instantiate(cfg.tracking) if cfg.tracking is not None else NullTracker()
+    # an observer: a tracking failure is a warning, never the end of the run
+    tracker: AbstractTracker = (ObservedTracker(lambda: instantiate(cfg.tracking)) if cfg.tracking is not None
+                                else NullTracker())
     tracker.start_study(str(cfg.experiment_name), OmegaConf.to_container(cfg, resolve=True), out)
     history = HistoryCSV(out / "history.csv", keep=resume)
-    ckpt = _Checkpoint(out / "checkpoint.pkl", resume)
+    ckpt = _Checkpoint(out, data)
     status = "FAILED"
     try:
         results, problems = _run_all(cfg, system, criterion, solver, jobs, lockstep,

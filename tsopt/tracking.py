@@ -13,14 +13,19 @@ import abc
 import csv
 import datetime as _dt
 import json
+import logging
 import os
 import platform
 import socket
 import subprocess
 import sys
 import tempfile
-from collections.abc import Mapping
+import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from urllib.parse import urlparse
+
+log = logging.getLogger("tsopt")
 
 HISTORY_FIELDS = ("concept", "optimizer", "iteration", "n_simulations", "psi_best", "elapsed_s")
 
@@ -153,6 +158,115 @@ class NullTracker(AbstractTracker):
         pass
 
 
+class ObservedTracker(AbstractTracker):
+    """A tracker as an observer: building it or any of its calls may fail (a missing package, an
+    unreachable server, a locked or broken store); the failure is a warning, tracking stops for
+    the rest of the run, and the run goes on with all its local files.
+
+    Args:
+        factory: builds the tracker (e.g. ``lambda: instantiate(cfg.tracking)``).
+    """
+
+    def __init__(self, factory: Callable[[], AbstractTracker]) -> None:
+        self.inner: AbstractTracker | None = None
+        self.error: str | None = None
+        try:
+            self.inner = factory()
+        except Exception as err:
+            self._failed("setting up the tracker", err)
+
+    def _failed(self, what: str, err: BaseException) -> None:
+        cause = err.__cause__ if err.__cause__ is not None else err
+        self.error = f"{type(cause).__name__}: {str(cause).splitlines()[0] if str(cause) else ''}"
+        self.inner = None
+        log.warning("tracking: %s failed (%s); the run goes on without tracking, its run directory is complete",
+                    what, self.error)
+
+    def _call(self, name: str, *args) -> None:
+        if self.inner is None:
+            return
+        try:
+            getattr(self.inner, name)(*args)
+        except Exception as err:
+            self._failed(name, err)
+
+    def start_study(self, name, config, output_dir):
+        self._call("start_study", name, config, output_dir)
+
+    def start_run(self, concept, optimizer, params):
+        self._call("start_run", concept, optimizer, params)
+
+    def log_iteration(self, concept, optimizer, entry):
+        self._call("log_iteration", concept, optimizer, entry)
+
+    def end_run(self, concept, optimizer, result):
+        self._call("end_run", concept, optimizer, result)
+
+    def end_study(self, output_dir, status):
+        self._call("end_study", output_dir, status)
+
+
+def _retry_locked(fn, budget_s: float, *args, **kwargs):
+    """``fn(*args, **kwargs)``, retried with exponential backoff while a SQLite store answers
+    ``database is locked`` (another process holds it), for up to ``budget_s`` seconds."""
+    deadline, delay = time.monotonic() + float(budget_s), 0.05
+    while True:
+        try:
+            return fn(*args, **kwargs)
+        except Exception as err:
+            if "database is locked" not in str(err) or time.monotonic() + delay > deadline:
+                raise
+            time.sleep(delay)
+            delay = min(2 * delay, 2.0)
+
+
+class _Retrying:
+    """The MLflow client with every call under :func:`_retry_locked`."""
+
+    def __init__(self, client, budget_s: float) -> None:
+        self._client, self._budget = client, float(budget_s)
+
+    def __getattr__(self, name):
+        fn = getattr(self._client, name)
+        if not callable(fn):
+            return fn
+        return lambda *args, **kwargs: _retry_locked(fn, self._budget, *args, **kwargs)
+
+
+class _FileLock:
+    """A blocking ``flock`` on ``path`` (no-op where there is no fcntl)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.fd = Path(path), None
+
+    def __enter__(self):
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - not POSIX
+            return self
+        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        fcntl.flock(self.fd, fcntl.LOCK_EX)
+        return self
+
+    def __exit__(self, *exc):
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
+def check_reachable(uri: str, timeout_s: float) -> None:
+    """Raise ``ConnectionError`` within ``timeout_s`` when an http(s) tracking server does not
+    accept connections (MLflow itself would retry for minutes)."""
+    url = urlparse(uri)
+    if url.scheme not in ("http", "https"):
+        return
+    port = url.port or (443 if url.scheme == "https" else 80)
+    try:
+        socket.create_connection((url.hostname, port), timeout=timeout_s).close()
+    except OSError as err:
+        raise ConnectionError(f"tracking.uri={uri} is unreachable within {timeout_s:g} s ({err})") from None
+
+
 def _flatten(d: Mapping, prefix: str = "") -> dict:
     out = {}
     for k, v in d.items():
@@ -175,11 +289,20 @@ class MLflowTracker(AbstractTracker):
         uri: tracking URI; ``None`` means a local SQLite store ``outputs/mlflow.db`` below the
             working directory (no server needed); give ``http://host:5000`` for a server.
         experiment: MLflow experiment name.
+        retry_s: how long a call retries while a SQLite store is locked by another process.
+        connect_timeout_s: an http(s) server that does not accept a connection within this is
+            reported unreachable at once (MLflow's own HTTP retries are capped to 2 tries of
+            10 s unless ``MLFLOW_HTTP_REQUEST_MAX_RETRIES`` / ``_TIMEOUT`` are set).
+
+    A SQLite store's schema and the experiment are created under a file lock
+    (``<db>.lock``), so that parallel jobs starting on a fresh store do not race. Use it through
+    :class:`ObservedTracker` (the study does), so that no tracking failure ends a run.
 
     Needs the optional extra: ``pip install -e ".[mlflow]"``.
     """
 
-    def __init__(self, uri: str | None = None, experiment: str = "tsopt") -> None:
+    def __init__(self, uri: str | None = None, experiment: str = "tsopt", retry_s: float = 60.0,
+                 connect_timeout_s: float = 3.0) -> None:
         try:
             from mlflow.tracking import MlflowClient
         except ImportError as err:  # pragma: no cover - depends on the environment
@@ -191,22 +314,36 @@ class MLflowTracker(AbstractTracker):
             store.mkdir(parents=True, exist_ok=True)
             uri = f"sqlite:///{store / 'mlflow.db'}"
         self.uri = uri
-        self.client = MlflowClient(tracking_uri=uri)
         self.experiment = experiment
         self.parent: str | None = None
         self.runs: dict[tuple[str, str], str] = {}
+        check_reachable(uri, float(connect_timeout_s))
+        os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "2")
+        os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "10")
+        self.db = Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
+        if self.db is not None:
+            self.db.parent.mkdir(parents=True, exist_ok=True)
+            with _FileLock(self.db.with_name(self.db.name + ".lock")):  # schema and experiment once
+                self.client = _Retrying(_retry_locked(MlflowClient, retry_s, tracking_uri=uri), retry_s)
+                self.exp_id = self._experiment_id()
+        else:
+            self.client = _Retrying(MlflowClient(tracking_uri=uri), retry_s)
+            self.exp_id = self._experiment_id()
 
     def _experiment_id(self) -> str:
         exp = self.client.get_experiment_by_name(self.experiment)
         if exp is not None:
             return exp.experiment_id
-        location = None
-        if self.uri.startswith("sqlite:///"):
-            location = (Path(self.uri[len("sqlite:///"):]).parent / "mlartifacts").as_uri()
-        return self.client.create_experiment(self.experiment, artifact_location=location)
+        location = None if self.db is None else (self.db.parent / "mlartifacts").as_uri()
+        try:
+            return self.client.create_experiment(self.experiment, artifact_location=location)
+        except Exception:
+            exp = self.client.get_experiment_by_name(self.experiment)  # another job created it meanwhile
+            if exp is None:
+                raise
+            return exp.experiment_id
 
     def start_study(self, name, config, output_dir):
-        self.exp_id = self._experiment_id()
         run = self.client.create_run(self.exp_id, run_name=name, tags={"tsopt.output_dir": str(output_dir)})
         self.parent = run.info.run_id
         for k, v in _flatten(config).items():

@@ -9,6 +9,7 @@ together so that their populations share that solve.
 from __future__ import annotations
 
 import abc
+import hashlib
 import logging
 import math
 import time
@@ -53,7 +54,7 @@ class AbstractOptimizer(abc.ABC):
         """Minimize psi from ``x0`` (scaled; default the nominal design).
 
         Args:
-            checkpoint: ``fn(state)`` called with a picklable state as the run progresses.
+            checkpoint: ``fn(state)`` called with a plain-data (JSON-able) state as the run progresses.
             resume: a state given to ``checkpoint`` earlier; the run continues from it.
         """
 
@@ -71,7 +72,7 @@ class AbstractOptimizer(abc.ABC):
 class _ScipyGradient(AbstractOptimizer):
     """Shared driver of the gradient-based scipy methods (exact torch gradients, jac=True).
 
-    ``checkpoint(state)``, when given, is called after every iteration with a picklable state;
+    ``checkpoint(state)``, when given, is called after every iteration with a JSON-able state;
     ``minimize(..., resume=state)`` restarts from its best iterate with the history and counters
     kept (scipy's quasi-Newton memory is not restored, so a resumed run is close to, not bit
     for bit equal to, an uninterrupted one).
@@ -94,7 +95,7 @@ class _ScipyGradient(AbstractOptimizer):
         if resume is not None:
             state.update({k: v for k, v in resume.items() if k != "counters"})
             problem.load_counters(resume["counters"])
-            x0 = np.asarray(state["x"], dtype=float)
+            state["x"] = x0 = np.asarray(state["x"], dtype=float)
         history: list[dict] = state["history"]
         t0 = time.perf_counter() - state["elapsed"]
 
@@ -218,10 +219,10 @@ class CMAESRun:
     def __init__(self, opt: CMAES, problem: DesignProblem, x0=None) -> None:
         self.opt, self.problem = opt, problem
         self.x0 = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
-        # pycma draws from opts["randn"]; by default numpy's global generator, which a pickled
-        # strategy copies (a bound method pickles its RandomState by value) and which runs in
-        # lockstep would share. Each run owns a RandomState instead: runs advanced together draw
-        # what they would draw alone, and a checkpoint carries the generator inside the strategy.
+        # pycma draws from opts["randn"]; by default numpy's global generator, which runs in
+        # lockstep would share. Each run owns a RandomState seeded with its seed instead: runs
+        # advanced together draw what they would draw alone, and a checkpoint needs only the
+        # fitness values told so far (the strategy is rebuilt by replaying them, see state_dict).
         self.random = np.random.RandomState(opt.seed)
         opts = {
             "bounds": [0.0, 1.0], "randn": self.random.randn, "maxiter": opt.maxiter,
@@ -239,12 +240,21 @@ class CMAESRun:
         self.psi0: float | None = None
         self.history: list[dict] = []
         self.best, self.xbest = math.inf, self.x0.copy()
+        self.fitness: list[list[float]] = []  # per generation, what tell gave pycma
+        self.asked = hashlib.sha256()  # of every population asked, to verify a replay
 
     def ask(self) -> np.ndarray:
-        return np.array(self.es.ask())
+        X = np.array(self.es.ask())
+        self.asked.update(np.ascontiguousarray(X, dtype=float).tobytes())
+        return X
+
+    def _tell(self, X: np.ndarray, psi) -> None:
+        f = [float(v) for v in psi]
+        self.es.tell(list(X), f)
+        self.fitness.append(f)
 
     def tell(self, X: np.ndarray, psi: np.ndarray) -> None:
-        self.es.tell(list(X), [float(v) for v in psi])
+        self._tell(X, psi)
         i = int(np.argmin(psi))
         if psi[i] < self.best:
             self.best, self.xbest = float(psi[i]), np.array(X[i])
@@ -268,13 +278,28 @@ class CMAESRun:
         self.problem.notify(self.opt.name, entry)
 
     def state_dict(self) -> dict:
-        """Everything needed to continue this run bit for bit (pycma's state pickles)."""
-        return {"es": self.es, "psi0": self.psi0, "history": list(self.history), "best": self.best,
-                "xbest": self.xbest.tolist(), "counters": self.problem.counters(),
+        """Everything needed to continue this run bit for bit, as plain data (JSON-able): the
+        fitness values told to pycma per generation (the strategy is rebuilt from the seed by
+        replaying them, so no pickled object is ever loaded) and a digest of what it asked."""
+        return {"seed": self.opt.seed, "fitness": [list(f) for f in self.fitness],
+                "asked_sha256": self.asked.hexdigest(), "psi0": self.psi0, "history": list(self.history),
+                "best": self.best, "xbest": self.xbest.tolist(), "counters": self.problem.counters(),
                 "elapsed": time.perf_counter() - self.t0}
 
     def load_state_dict(self, state: dict) -> None:
-        self.es, self.psi0, self.history = state["es"], state["psi0"], list(state["history"])
+        """Continue from :meth:`state_dict` (on a run just begun with the same optimizer settings
+        and problem): replays the told fitness values through ask / tell without simulating."""
+        if self.es.countiter != 0:
+            raise ValueError("load_state_dict needs a run that has not started (begin() a new one)")
+        if state.get("seed") != self.opt.seed:
+            raise ValueError(f"CMA-ES checkpoint of seed {state.get('seed')} given to a run of seed {self.opt.seed}")
+        for f in state["fitness"]:
+            self.es.stop()  # as the driver does before every ask
+            self._tell(self.ask(), f)
+        if self.asked.hexdigest() != state["asked_sha256"]:
+            raise ValueError("the CMA-ES checkpoint does not replay to the populations it was taken from "
+                             "(other optimizer settings, start or pycma version); start the run afresh")
+        self.psi0, self.history = state["psi0"], list(state["history"])
         self.best, self.xbest = state["best"], np.asarray(state["xbest"], dtype=float)
         self.problem.load_counters(state["counters"])
         self.t0 = time.perf_counter() - state["elapsed"]

@@ -135,6 +135,7 @@ def _record_base(cfg, system, solver, tr, wall) -> dict:
         "wall_s": wall,
         "nfev": tr.nfev,
         "failed": bool(tr.failed.any()),
+        "n_failed": int(tr.failed.sum()),  # failed simulations (tsopt-gather counts them)
         "reasons": [r for r in tr.reasons if r],
         "params": {name: float(v.detach().reshape(-1)[0]) for name, v in system.values().items()},
     }
