@@ -230,6 +230,12 @@ def test_unknown_control_law_and_unused_gain_fail_loudly():
         TetheredSatelliteSystem(control="longitudinal", k3=1.0)
 
 
+def record_system(cfg):
+    from hydra.utils import instantiate
+
+    return instantiate(cfg.system.model)
+
+
 @pytest.mark.parametrize("experiment", ["tss_stationkeeping", "tss_swing", "tss_deorbit"])
 def test_experiment_smoke_run_writes_results(experiment, tmp_path):
     """Each tss experiment runs end to end with a tiny budget and writes its results.json."""
@@ -248,6 +254,19 @@ def test_experiment_smoke_run_writes_results(experiment, tmp_path):
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["n"] == 2 and not saved["failed"]
     assert (tmp_path / "trajectory.npz").exists()
+    # whether the tether went slack is part of the record (issue 10); checked against the
+    # link lengths recomputed here from the saved trajectory
+    slack = saved["slack"]
+    assert slack["evaluated"] and slack["model"].startswith("bilateral")
+    system = record_system(cfg)
+    traj = np.load(tmp_path / "trajectory.npz")
+    with torch.no_grad():
+        _, L, _, _ = system.kinematics.links(torch.from_numpy(traj["x"]), system.prepare(system.values())["a_P"])
+    strain = L.numpy() / system.l0 - 1.0
+    # trajectory.npz may keep every k-th output only: the record's minimum over all outputs is
+    # at most the saved ones' (and equal where nothing was thinned out)
+    assert slack["min_strain"] <= float(strain.min()) + 1e-12
+    assert slack["any"] == bool(slack["min_strain"] < 0) and (slack["any"] or not (strain < 0).any())
     if experiment == "tss_stationkeeping":
         keys = {"libration_in_plane", "libration_out_of_plane", "longitudinal_1", "transversal_in_plane_1",
                 "transversal_out_of_plane_1"}

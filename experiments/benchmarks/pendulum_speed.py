@@ -245,8 +245,8 @@ def main(argv: list[str] | None = None) -> None:
     for name, a, b, r, v, ea, eb, per in lines:
         print(f"{name:46s} {a:8.4f}s {b:8.4f}s {r:6.3f}x  {v:24s} {ea:9.1e} {eb:9.1e} {per}")
     print("references: 'one forward', 'value + gradient', the batches: scipy DOP853 + numba RHS; dopri8: scipy DOP853 "
-          "+ python-float RHS at dopri8's rtol 1e-8 / atol 1e-10. err: psi (values rows) or gradient (max_i relative; batches: per design, norm-wise, "
-          "worst design) against DOP853 rtol 1e-12 solo solves.")
+          "+ python-float RHS at dopri8's rtol 1e-8 / atol 1e-10. err: psi (values rows) or gradient (max_i "
+          "relative; batches: per design, norm-wise, worst design) against DOP853 rtol 1e-12 solo solves.")
     print(f"old default for comparison (scipy backend, numpy RHS): one forward {fast['tsopt scipy']:.4f}s = "
           f"{fast['tsopt scipy'] / fast['ref numba']:.2f}x the numba reference")
 

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 from hydra.utils import instantiate
 
 from tsopt.integrate import Solver, simulate
@@ -138,6 +139,28 @@ def _record_base(cfg, system, solver, tr, wall) -> dict:
         "n_failed": int(tr.failed.sum()),  # failed simulations (tsopt-gather counts them)
         "reasons": [r for r in tr.reasons if r],
         "params": {name: float(v.detach().reshape(-1)[0]) for name, v in system.values().items()},
+        "slack": slack_summary(system, tr),
+    }
+
+
+def slack_summary(system, tr) -> dict:
+    """Whether the tether went slack (a link shorter than its unstretched length l0) along the
+    trajectory: with ``slack=False`` (the paper's bilateral spring) such a link pushes, which a
+    real tether cannot, so a record says so (issue 10)."""
+    x = tr.x[:, 0]
+    if not bool(torch.isfinite(x).all()):
+        return {"model": "slack" if system.slack else "bilateral", "evaluated": False}
+    with torch.no_grad():
+        _, L, _, _ = system.kinematics.links(x, tr.params["a_P"].reshape(-1)[:1])
+    strain = (L / system.l0 - 1.0).numpy()  # (T, n+1)
+    slack = strain < 0.0
+    return {
+        "model": "slack (links carry no compression)" if system.slack else "bilateral spring (compressed links push)",
+        "evaluated": True,
+        "any": bool(slack.any()),
+        "min_strain": float(strain.min()),
+        "time_fraction": float(slack.any(-1).mean()),  # of the output times with a slack link
+        "links_ever_slack": int(slack.any(0).sum()),
     }
 
 
