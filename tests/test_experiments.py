@@ -194,6 +194,7 @@ ERROR_CASES = [
     (["optimizer=cmaes", "optimizer.max_simulations=-1"], "cmaes.max_simulations=-1 must be an integer >= 1"),
     (["experiment=pendulum_benchmark", "benchmark.concepts=[]"], "benchmark.concepts is empty"),
     (["solver.max_steps=0"], "solver.max_steps=0 must be an integer >= 1"),
+    (["experiment=tss_stationkeeping", "system.n=100000"], "system.n=100000: the linearization"),
     (["solver.max_wall_s=-1"], "solver.max_wall_s=-1.0 must be a number of seconds > 0, or null"),
     (["experiment=pendulum_benchmark", "benchmark.concepts=[global,global]"], "['global'] given more than once"),
 ]

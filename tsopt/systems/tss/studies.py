@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import time
 from pathlib import Path
 
@@ -55,9 +56,35 @@ def _output_times(system: TetheredSatelliteSystem, dt: float) -> np.ndarray:
     return t_eval
 
 
+def _available_bytes() -> int:
+    """Memory available to this process (MemAvailable of /proc/meminfo, else physical memory)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+
+
+def check_memory(system: TetheredSatelliteSystem, what: str, nbytes: float) -> None:
+    """Refuse, with the estimate, work that cannot fit in memory, before allocating any of it
+    (issue 10: ``system.n=100000`` failed only when the allocator did)."""
+    avail = _available_bytes()
+    if nbytes > 0.8 * avail:
+        raise ValueError(
+            f"system.n={system.n}: the {what} needs about {nbytes / 2**30:.3g} GiB, more than the "
+            f"{avail / 2**30:.3g} GiB available; use fewer particles (system.n) or a coarser output "
+            "step (analysis.dt)"
+        )
+
+
 def _simulate(system: TetheredSatelliteSystem, solver: Solver, dt: float, criterion=None):
     """Simulate ``system`` to its ``t_end`` with output step ``dt`` (s); returns the trajectory and the wall time."""
     t_eval = _output_times(system, dt)
+    # the trajectory, its numpy copies and the derived signals: ~6 arrays of (T, n_state) doubles
+    check_memory(system, f"trajectory ({len(t_eval)} output times x {system.n_state} states)",
+                 6.0 * 8 * len(t_eval) * system.n_state)
     t0 = time.perf_counter()
     tr = simulate(system, criterion, t_eval=t_eval, solver=solver)
     wall = time.perf_counter() - t0
@@ -177,6 +204,10 @@ def stationkeeping(cfg, output_dir) -> dict:
     system = _model(cfg)
     solver: Solver = instantiate(cfg.solver)
     dt = float(_get(cfg, "dt", 2.0))
+    # the dense Jacobian by vectorized autograd (batched intermediates) and its complex
+    # eigenvectors: ~100 doubles per Jacobian entry, an upper estimate (not measured)
+    check_memory(system, f"linearization ({system.n_state} x {system.n_state} Jacobian and its eigenvectors)",
+                 100.0 * 8 * system.n_state ** 2)
     lin = modes(system)
     omega_orbit = lin["omega_orbit"]
     tr, wall = _simulate(system, solver, dt)
