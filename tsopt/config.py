@@ -119,7 +119,7 @@ class SolverConf:
     rtol: float = 1e-10
     atol: float = 1e-12
     adjoint_grid: int = 201
-    max_steps: int = 1_000_000
+    max_steps: int = 200_000
     max_wall_s: Optional[float] = None
 
 

@@ -32,7 +32,9 @@ class Solver:
         adjoint_grid: output points of the forward pass for ``sensitivity="adjoint"`` (>= 2).
         max_steps: step budget of one solve (per batch member with numba): a solve that
             needs more fails with that reason instead of running on (the shipped experiments
-            take at most ~10^5 steps).
+            take at most ~2 x 10^4: the n = 50 tether over three orbits). On the compiled
+            backend the budget costs seconds; on scipy it can cost minutes (12-16 evaluations
+            per step in Python): set ``max_wall_s`` for a hard limit.
         max_wall_s: optional wall-time budget of one solve (s; ``None``: none), checked every
             1024 steps (numba), 256 evaluations (scipy) or step (torchdiffeq).
         options: extra torchdiffeq options (e.g. ``{"step_size": 0.01}`` for fixed-step methods).
@@ -43,7 +45,7 @@ class Solver:
     rtol: float = 1e-10
     atol: float = 1e-12
     adjoint_grid: int = 201
-    max_steps: int = 1_000_000
+    max_steps: int = 200_000
     max_wall_s: float | None = None
     options: Mapping = field(default_factory=dict)
 
