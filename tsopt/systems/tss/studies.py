@@ -8,6 +8,7 @@ record. ``cfg.analysis`` holds the study's own settings (output step, convergenc
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -144,7 +145,7 @@ def _convergence(cfg, solver: Solver, dt: float, horizon: float, observable) -> 
     t, x)`` maps a trajectory ``(T,)``, ``(T, n_state)`` to a signal ``(T,)`` (m).
     """
     system = _model(cfg, t_end=horizon)
-    half = Solver(solver.backend, solver.method, solver.rtol / 2, solver.atol / 2)
+    half = dataclasses.replace(solver, rtol=solver.rtol / 2, atol=solver.atol / 2)  # budgets kept
     a, _ = _simulate(system, solver, dt)
     b, _ = _simulate(system, half, dt)
     ya = observable(system, a.t.numpy(), a.x[:, 0].numpy())
