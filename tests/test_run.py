@@ -146,3 +146,17 @@ def test_tmd_benchmark_smoke(tmp_path):
     assert "theta" not in table
     for name in ("trajectories.png", "convergence.png", "trajectories.npz"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_convergence_figure_axes(tmp_path):
+    """Issue 13: a linear psi axis where the range is narrow (a log axis over 1.38-1.49 gives
+    labels like 1.48x10^0), log where it spans decades; a wall-time panel; a PDF beside the PNG."""
+    from tsopt.plots import plot_convergence, psi_scale
+
+    assert psi_scale([1.49, 1.42, 1.38]) == "linear"
+    assert psi_scale([1.27, 0.28, 0.05]) == "log"
+    runs = [{"concept": "global", "optimizer": o, "n_gradients": g,
+             "history": [{"n_simulations": n, "psi_best": p, "elapsed_s": 0.1 * n} for n, p in ((1, 1.49), (5, 1.40), (9, 1.38))]}
+            for o, g in (("lbfgsb", 9), ("cmaes", 0))]
+    plot_convergence(runs, tmp_path / "convergence.png")
+    assert (tmp_path / "convergence.png").stat().st_size > 0 and (tmp_path / "convergence.pdf").stat().st_size > 0

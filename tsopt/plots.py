@@ -65,26 +65,56 @@ def plot_pendulum_designs(
     plt.close(fig)
 
 
+def psi_scale(values) -> str:
+    """``"log"`` where the best psi spans more than a decade, else ``"linear"`` (a log axis over
+    1.38-1.49 labels its ticks 1.48x10^0)."""
+    v = np.asarray([x for x in values if np.isfinite(x) and x > 0], dtype=float)
+    return "log" if v.size and v.max() / v.min() > 10.0 else "linear"
+
+
+def _work(run: Mapping) -> str:
+    """What one of a run's simulations is (they are not the same work)."""
+    return "solves with sensitivities" if run.get("n_gradients", 0) else "plain solves"
+
+
 def plot_convergence(runs: Sequence[Mapping], path: Path) -> None:
-    """Best psi against simulations, one panel per concept, one line per optimizer."""
+    """Best psi against simulations (top) and wall time (bottom), one column per concept, one
+    line per optimizer; written as PNG and, beside it, PDF.
+
+    A gradient method's simulation is a solve with forward sensitivities (more work than a
+    plain solve), a CMA-ES one a plain solve inside a batched call: the legend says which.
+    Runs advanced in lockstep share their wall time.
+    """
+    from matplotlib.ticker import ScalarFormatter
+
     concepts = list(dict.fromkeys(r["concept"] for r in runs))
-    fig, ax = plt.subplots(1, len(concepts), figsize=(4.5 * len(concepts), 3.6), squeeze=False)
+    fig, ax = plt.subplots(2, len(concepts), figsize=(4.6 * len(concepts), 6.4), squeeze=False)
     for j, concept in enumerate(concepts):
-        a = ax[0, j]
-        for r in (r for r in runs if r["concept"] == concept):
+        mine = [r for r in runs if r["concept"] == concept]
+        scale = psi_scale([e["psi_best"] for r in mine for e in r["history"]])
+        for r in mine:
             h = r["history"]
-            n = [e["n_simulations"] for e in h]
             psi = [e["psi_best"] for e in h]
-            a.step(n, psi, where="post", color=_color(r["optimizer"]), label=r["optimizer"])
-        a.set_xscale("symlog", linthresh=10)
-        a.set_yscale("log")
-        a.set_title(f"{concept}")
-        a.set_xlabel("simulations")
-        a.grid(alpha=0.3, which="both")
-        a.legend(fontsize=8)
-    ax[0, 0].set_ylabel(r"best $\psi$ (rad$^2$ s)")
+            label = f"{r['optimizer']} ({_work(r)})"
+            ax[0, j].step([max(e["n_simulations"], 1) for e in h], psi, where="post", color=_color(r["optimizer"]),
+                          label=label)
+            ax[1, j].step([e.get("elapsed_s", np.nan) for e in h], psi, where="post", color=_color(r["optimizer"]),
+                          label=label)
+        ax[0, j].set_xscale("log")
+        ax[0, j].set_title(f"{concept}")
+        ax[0, j].set_xlabel("simulations")
+        ax[1, j].set_xlabel("wall time (s)")
+        for a in ax[:, j]:
+            a.set_yscale(scale)
+            if scale == "linear":
+                a.yaxis.set_major_formatter(ScalarFormatter(useOffset=False))
+            a.grid(alpha=0.3, which="both")
+        ax[0, j].legend(fontsize=7)
+    for i in range(2):
+        ax[i, 0].set_ylabel(r"best $\psi$ (rad$^2$ s)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=150)
+    fig.savefig(Path(path).with_suffix(".pdf"))
     plt.close(fig)
 
 
