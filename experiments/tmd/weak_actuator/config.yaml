@@ -45,7 +45,8 @@ solver:
   rtol: 1.0e-10
   atol: 1.0e-12
   adjoint_grid: 201
-  max_steps: 1000000
+  max_steps: 200000
+  max_wall_s: null
 tight:
   rtol: 1.0e-11
   atol: 1.0e-13
