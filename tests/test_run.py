@@ -72,7 +72,8 @@ def test_benchmark_smoke(tmp_path):
     table = (tmp_path / "results.md").read_text()
     assert "separate optima applied together" in table
     assert "Paper, Table 4" in table and table.count("| global |") == 3
-    for name in ("fig7_original.png", "fig8_optimized.png", "convergence.png", "trajectories.npz"):
+    for name in ("fig7_original.png", "fig8_optimized.png", "concepts.png", "phase_portraits.png", "convergence.png",
+                 "fig8_optimized.pdf", "trajectories.npz"):
         assert (tmp_path / name).stat().st_size > 0
 
 
