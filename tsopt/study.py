@@ -339,6 +339,7 @@ def _optimize(cfg: DictConfig, out: Path, data: dict, resume: bool) -> dict:
 
 
 def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> dict:
+    log.info("re-evaluating the optima and starts of %d run(s) at the tight tolerance (rtol %g) ...", len(results), tight.rtol)
     psi_opt = psi_at_many(problems, [np.asarray(r.x) for r in results], tight)
     psi_start = psi_at_many(problems, [p.space.start() for p in problems], tight)
     for r, a, b in zip(results, psi_opt, psi_start):
@@ -362,6 +363,7 @@ def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> di
     if combined is not None:
         record["separate_optima_combined"] = combined
     if cfg.figures:
+        log.info("drawing figures into %s ...", out)
         _figures(out, report, system, criterion, solver, runs, int(cfg.plot_points))
     write_atomic(out / "results.md", report.markdown(record["experiment"], system, criterion, runs, reference, combined))
     write_json(out / "results.json", record)  # last: its presence means the run completed
