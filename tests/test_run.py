@@ -161,3 +161,16 @@ def test_convergence_figure_axes(tmp_path):
             for o, g in (("lbfgsb", 9), ("cmaes", 0))]
     plot_convergence(runs, tmp_path / "convergence.png")
     assert (tmp_path / "convergence.png").stat().st_size > 0 and (tmp_path / "convergence.pdf").stat().st_size > 0
+
+
+@pytest.mark.parametrize("optimizer", ["de", "dual_annealing"])
+def test_scipy_global_optimizers_from_the_command_line_config(tmp_path, optimizer):
+    record = run(_cfg([f"optimizer={optimizer}", "optimizer.maxiter=3", "optimizer.max_simulations=120",
+                       "concept=global", "system.model.t_end=4", "figures=false", "progress=false"]), output_dir=tmp_path)
+    (r,) = record["runs"]
+    assert r["optimizer"] == optimizer and r["n_simulations"] >= 3
+    system = tsopt.ElasticPendulum(t_end=4.0)
+    fresh = tsopt.simulate(system, tsopt.SquaredStateIntegral("theta"),
+                           {k: torch.tensor([v], dtype=torch.float64) for k, v in r["params"].items()},
+                           solver=tsopt.Solver(rtol=1e-11, atol=1e-13))
+    assert fresh.psi.item() == pytest.approx(r["psi_tight"], rel=1e-9)

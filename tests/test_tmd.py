@@ -344,3 +344,33 @@ def test_bad_inputs_raise_naming_the_key(kwargs, key):
 def test_registered_and_exported():
     assert tsopt.TunedMassDamper is TunedMassDamper
     assert isinstance(tsopt.get_system("tmd", mass_ratio=0.1), TunedMassDamper)
+
+
+@pytest.mark.parametrize("make", [
+    lambda: tsopt.DifferentialEvolution(maxiter=60, popsize=10, seed=3),
+    lambda: tsopt.DualAnnealing(maxiter=60, seed=3, max_simulations=1500),
+], ids=["de", "dual_annealing"])
+def test_scipy_global_optimizers_find_the_closed_form_h2_optimum(make):
+    """The stochastic baselines of issue 12 (scipy's differential evolution, vectorized: one
+    batched solve per generation; dual annealing) land on Warburton's closed form too."""
+    system = TunedMassDamper(mass_ratio=0.05)
+    problem = tsopt.DesignProblem(system, X1, tsopt.DesignSpace.for_concept(system, "structural"))
+    result = make().minimize(problem)
+    ref = system.h2_optimum()
+    for key in ("k_a", "c_a"):
+        assert result.params[key] == pytest.approx(ref[key], rel=2e-3), key
+    fresh = tsopt.simulate(system, X1, {k: torch.tensor(v) for k, v in result.params.items()}, solver=TIGHT)
+    assert result.psi == pytest.approx(fresh.psi.item(), rel=1e-7)  # the reported psi is the reported design's
+    assert result.history[-1]["psi_best"] == result.psi
+    assert result.history[-1]["n_simulations"] == result.n_simulations
+
+
+def test_scipy_global_optimizers_keep_their_budget_and_refuse_resume():
+    system = TunedMassDamper(mass_ratio=0.05)
+    problem = tsopt.DesignProblem(system, X1, tsopt.DesignSpace.for_concept(system, "structural"))
+    de = tsopt.DifferentialEvolution(maxiter=100, popsize=10, max_simulations=50)
+    result = de.minimize(problem)
+    assert result.stop_reason == "max_simulations=50"
+    assert 50 <= result.n_simulations <= 50 + 20  # stops before the batch after the budget
+    with pytest.raises(ValueError, match="cannot restore"):
+        de.minimize(problem, resume={"x": [0.5, 0.5]})

@@ -12,6 +12,8 @@ from tsopt.optim import (
     LBFGSB,
     SLSQP,
     DesignProblem,
+    DifferentialEvolution,
+    DualAnnealing,
     OptimizationResult,
     get_optimizer,
     minimize_lockstep,
@@ -24,7 +26,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AbstractCriterion", "AbstractStandardFormSystem", "AbstractSystem", "BoundedParameter", "CMAES",
-    "CONCEPTS", "DesignProblem", "DesignSpace", "ElasticPendulum", "LBFGSB", "OptimizationResult",
+    "CONCEPTS", "DesignProblem", "DesignSpace", "DifferentialEvolution", "DualAnnealing", "ElasticPendulum", "LBFGSB", "OptimizationResult",
     "SLSQP", "Solver", "SquaredStateIntegral", "TSSEnergyCriterion", "TetheredSatelliteSystem",
     "Trajectory", "TunedMassDamper", "WeightedSum", "get_optimizer",
     "gather", "get_system", "minimize_lockstep", "simulate", "value_and_grad", "write_gathered", "__version__",

@@ -106,6 +106,26 @@ class CMAESConf:
 
 
 @dataclass
+class DEConf:
+    _target_: str = "tsopt.DifferentialEvolution"
+    maxiter: int = 100
+    popsize: int = 15  # x the number of free parameters
+    tol: float = 1e-8
+    polish: bool = False
+    seed: int = 1
+    max_simulations: Optional[int] = None
+
+
+@dataclass
+class DualAnnealingConf:
+    _target_: str = "tsopt.DualAnnealing"
+    maxiter: int = 200
+    no_local_search: bool = False
+    seed: int = 1
+    max_simulations: Optional[int] = 2000
+
+
+@dataclass
 class SensitivityConf:
     method: str = "forward"
     fd_step: float = 1e-6  # scaled units; batched stencils share steps, so small steps stay accurate
@@ -188,6 +208,8 @@ def register_configs() -> None:
     cs.store(group="optimizer", name="lbfgsb_schema", node=LBFGSBConf)
     cs.store(group="optimizer", name="slsqp_schema", node=SLSQPConf)
     cs.store(group="optimizer", name="cmaes_schema", node=CMAESConf)
+    cs.store(group="optimizer", name="de_schema", node=DEConf)
+    cs.store(group="optimizer", name="dual_annealing_schema", node=DualAnnealingConf)
     cs.store(group="sensitivity", name="sensitivity_schema", node=SensitivityConf)
     cs.store(group="solver", name="solver_schema", node=SolverConf)
     cs.store(group="benchmark", name="benchmark_schema", node=BenchmarkConf)

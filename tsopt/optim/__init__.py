@@ -7,6 +7,8 @@ from tsopt.optim.optimizers import (
     SLSQP,
     AbstractOptimizer,
     CMAESRun,
+    DifferentialEvolution,
+    DualAnnealing,
     get_optimizer,
     minimize_lockstep,
     register_optimizer,
@@ -15,7 +17,8 @@ from tsopt.optim.problem import DEFAULT_FAILURE_PENALTY, DesignProblem, evaluate
 from tsopt.optim.result import OptimizationResult
 
 __all__ = [
-    "AbstractOptimizer", "CMAES", "CMAESRun", "DEFAULT_FAILURE_PENALTY", "DesignProblem", "LBFGSB",
+    "AbstractOptimizer", "CMAES", "CMAESRun", "DEFAULT_FAILURE_PENALTY", "DesignProblem", "DifferentialEvolution",
+    "DualAnnealing", "LBFGSB",
     "OPTIMIZERS", "OptimizationResult", "SLSQP", "evaluate_many", "get_optimizer", "minimize_lockstep", "psi_at_many",
     "register_optimizer",
 ]

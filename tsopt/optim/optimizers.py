@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 import cma
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import differential_evolution, dual_annealing, minimize
 
 from tsopt.optim.problem import DesignProblem, evaluate_many
 from tsopt.optim.result import OptimizationResult
@@ -359,7 +359,118 @@ def minimize_lockstep(
     return [r.result() for r in runs]
 
 
-OPTIMIZERS = {"lbfgsb": LBFGSB, "slsqp": SLSQP, "cmaes": CMAES}
+class _ScipyGlobal(AbstractOptimizer):
+    """Shared driver of scipy's stochastic global optimizers on the unit box.
+
+    ``checkpoint`` is not called and ``resume`` is refused: scipy offers no way to save and
+    restore their internal state, so an interrupted run restarts (a finished run of a study
+    is kept, as for every optimizer). History: one entry per scipy callback (a DE generation,
+    an annealing minimum).
+    """
+
+    def __init__(self, maxiter: int = 100, seed: int = 1, max_simulations: int | None = None) -> None:
+        self.maxiter = _positive_int(self.name, "maxiter", maxiter)
+        self.seed = _positive_int(self.name, "seed", seed)
+        self.max_simulations = None if max_simulations is None else _positive_int(self.name, "max_simulations", max_simulations)
+
+    def _run(self, problem, f, x0, callback):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def minimize(self, problem, x0=None, checkpoint=None, resume=None):
+        if resume is not None:
+            raise ValueError(f"{self.name}: scipy cannot restore this optimizer's state; start the run afresh")
+        x0 = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
+        problem.reset_counters()
+        t0 = time.perf_counter()
+        psi0 = float(problem.evaluate(x0[None])[0])
+        state = {"best": psi0, "x": x0.copy()}
+        history = [{"iteration": 0, "n_simulations": problem.n_simulations, "psi_best": psi0, "elapsed_s": 0.0}]
+        problem.notify(self.name, history[0])
+
+        def f(U):
+            """psi of designs ``U`` ``(m, h)`` in one batched solve (best kept, budget checked)."""
+            if self.max_simulations is not None and problem.n_simulations >= self.max_simulations:
+                raise _Budget()
+            U = np.atleast_2d(np.clip(U, 0.0, 1.0))
+            psi = problem.evaluate(U)
+            i = int(np.argmin(psi))
+            if psi[i] < state["best"]:
+                state["best"], state["x"] = float(psi[i]), np.array(U[i])
+            return psi
+
+        def callback(*args, **kwargs):
+            elapsed = time.perf_counter() - t0
+            entry = {"iteration": len(history), "n_simulations": problem.n_simulations, "psi_best": state["best"],
+                     "elapsed_s": round(elapsed, 3)}
+            history.append(entry)
+            problem.notify(self.name, entry)
+            log.info("[%s %s] iter %3d  sims %4d  best psi %.10g  (%.1f s)", problem.name, self.name,
+                     entry["iteration"], problem.n_simulations, state["best"], elapsed)
+
+        try:
+            stop = self._run(problem, f, x0, callback)
+        except _Budget:
+            stop = f"max_simulations={self.max_simulations}"
+        if history[-1]["n_simulations"] != problem.n_simulations:  # the work after the last callback
+            callback()
+        return self._record(problem, state["x"], state["best"], psi0, t0, stop, history, seed=self.seed)
+
+
+class DifferentialEvolution(_ScipyGlobal):
+    """``scipy.optimize.differential_evolution`` with ``vectorized=True``: each generation's
+    population is one batched simulation.
+
+    Args:
+        maxiter: generations. popsize: population multiplier (scipy: popsize x dimensions
+            designs). tol: scipy's relative convergence tolerance. polish: finish with scipy's
+            L-BFGS-B on finite differences (off by default: use optimizer=lbfgsb for exact
+            gradients). seed, max_simulations: as for CMA-ES.
+    """
+
+    name = "de"
+
+    def __init__(self, maxiter: int = 100, popsize: int = 15, tol: float = 1e-8, polish: bool = False, seed: int = 1,
+                 max_simulations: int | None = None) -> None:
+        super().__init__(maxiter, seed, max_simulations)
+        self.popsize = _positive_int("de", "popsize", popsize)
+        self.tol, self.polish = float(tol), bool(polish)
+
+    def _run(self, problem, f, x0, callback):
+        res = differential_evolution(
+            lambda U: f(np.asarray(U).T), problem.space.unit_bounds(), maxiter=self.maxiter, popsize=self.popsize,
+            tol=self.tol, polish=self.polish, seed=self.seed, x0=x0, vectorized=True, updating="deferred",
+            callback=callback,
+        )
+        return str(res.message)
+
+
+class DualAnnealing(_ScipyGlobal):
+    """``scipy.optimize.dual_annealing``: generalized simulated annealing (the paper's ASA
+    family) with a local search after each annealing step (scipy's L-BFGS-B on finite
+    differences; ``no_local_search=True`` gives plain annealing). One design per simulation.
+
+    Args:
+        maxiter: annealing iterations. no_local_search: see above. seed, max_simulations: as
+            for CMA-ES.
+    """
+
+    name = "dual_annealing"
+
+    def __init__(self, maxiter: int = 200, no_local_search: bool = False, seed: int = 1,
+                 max_simulations: int | None = 2000) -> None:
+        super().__init__(maxiter, seed, max_simulations)
+        self.no_local_search = bool(no_local_search)
+
+    def _run(self, problem, f, x0, callback):
+        res = dual_annealing(
+            lambda u: float(f(u)[0]), problem.space.unit_bounds(), maxiter=self.maxiter, seed=self.seed, x0=x0,
+            no_local_search=self.no_local_search, callback=lambda x, e, context: callback(),
+        )
+        return str(res.message[0] if isinstance(res.message, list) else res.message)
+
+
+OPTIMIZERS = {"lbfgsb": LBFGSB, "slsqp": SLSQP, "cmaes": CMAES, "de": DifferentialEvolution,
+              "dual_annealing": DualAnnealing}
 
 
 def get_optimizer(name: str, **kwargs) -> AbstractOptimizer:
