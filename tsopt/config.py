@@ -12,6 +12,8 @@ from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 
+from tsopt.integrate.solver import Solver
+from tsopt.optim.optimizers import CMAES, LBFGSB, SLSQP, DifferentialEvolution, DualAnnealing
 from tsopt.systems.pendulum.model import TABLE3, ElasticPendulum
 from tsopt.systems.tmd.model import TunedMassDamper
 from tsopt.systems.tss import DEFAULTS as TSS_DEFAULTS
@@ -26,6 +28,9 @@ def _defaults(cls) -> dict:
 
 _PENDULUM = _defaults(ElasticPendulum)
 _TMD = _defaults(TunedMassDamper)
+_SOLVER = _defaults(Solver)
+_LBFGSB, _SLSQP, _CMAES = _defaults(LBFGSB), _defaults(SLSQP), _defaults(CMAES)
+_DE, _DA = _defaults(DifferentialEvolution), _defaults(DualAnnealing)
 
 
 @dataclass
@@ -78,51 +83,51 @@ class ConceptConf:
 @dataclass
 class LBFGSBConf:
     _target_: str = "tsopt.LBFGSB"
-    maxiter: int = 100
-    maxfun: int = 150
-    ftol: float = 1e-9  # relative reduction per iteration (scipy), in scaled units
-    gtol: float = 1e-6
+    maxiter: int = _LBFGSB["maxiter"]
+    maxfun: int = _LBFGSB["maxfun"]
+    ftol: float = _LBFGSB["ftol"]  # relative reduction per iteration (scipy), in scaled units
+    gtol: float = _LBFGSB["gtol"]
 
 
 @dataclass
 class SLSQPConf:
     _target_: str = "tsopt.SLSQP"
-    maxiter: int = 100
-    maxfun: int = 150
-    ftol: float = 1e-9  # relative reduction per iteration (scipy), in scaled units
-    gtol: float = 1e-6
+    maxiter: int = _SLSQP["maxiter"]
+    maxfun: int = _SLSQP["maxfun"]
+    ftol: float = _SLSQP["ftol"]  # relative reduction per iteration (scipy), in scaled units
+    gtol: float = _SLSQP["gtol"]
 
 
 @dataclass
 class CMAESConf:
     _target_: str = "tsopt.CMAES"
-    sigma0: float = 0.25
-    popsize: Optional[int] = None
-    maxiter: int = 150
-    tolfun: float = 1e-9
-    tolx: float = 1e-6
-    seed: int = 1
-    max_simulations: Optional[int] = None
+    sigma0: float = _CMAES["sigma0"]
+    popsize: Optional[int] = _CMAES["popsize"]
+    maxiter: int = _CMAES["maxiter"]
+    tolfun: float = _CMAES["tolfun"]
+    tolx: float = _CMAES["tolx"]
+    seed: int = _CMAES["seed"]
+    max_simulations: Optional[int] = _CMAES["max_simulations"]
 
 
 @dataclass
 class DEConf:
     _target_: str = "tsopt.DifferentialEvolution"
-    maxiter: int = 100
-    popsize: int = 15  # x the number of free parameters
-    tol: float = 1e-8
-    polish: bool = False
-    seed: int = 1
-    max_simulations: Optional[int] = None
+    maxiter: int = _DE["maxiter"]
+    popsize: int = _DE["popsize"]  # x the number of free parameters
+    tol: float = _DE["tol"]
+    polish: bool = _DE["polish"]
+    seed: int = _DE["seed"]
+    max_simulations: Optional[int] = _DE["max_simulations"]
 
 
 @dataclass
 class DualAnnealingConf:
     _target_: str = "tsopt.DualAnnealing"
-    maxiter: int = 200
-    no_local_search: bool = False
-    seed: int = 1
-    max_simulations: Optional[int] = 2000
+    maxiter: int = _DA["maxiter"]
+    no_local_search: bool = _DA["no_local_search"]
+    seed: int = _DA["seed"]
+    max_simulations: Optional[int] = _DA["max_simulations"]
 
 
 @dataclass
@@ -134,13 +139,13 @@ class SensitivityConf:
 @dataclass
 class SolverConf:
     _target_: str = "tsopt.Solver"
-    backend: str = "auto"
-    method: str = "DOP853"
-    rtol: float = 1e-10
-    atol: float = 1e-12
-    adjoint_grid: int = 201
-    max_steps: int = 200_000
-    max_wall_s: Optional[float] = None
+    backend: str = _SOLVER["backend"]
+    method: str = _SOLVER["method"]
+    rtol: float = _SOLVER["rtol"]
+    atol: float = _SOLVER["atol"]
+    adjoint_grid: int = _SOLVER["adjoint_grid"]
+    max_steps: int = _SOLVER["max_steps"]
+    max_wall_s: Optional[float] = _SOLVER["max_wall_s"]
 
 
 @dataclass
