@@ -373,8 +373,10 @@ class _ScipyGlobal(AbstractOptimizer):
         self.seed = _positive_int(self.name, "seed", seed)
         self.max_simulations = None if max_simulations is None else _positive_int(self.name, "max_simulations", max_simulations)
 
-    def _run(self, problem, f, x0, callback):  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _run(self, problem, f, x0, callback) -> str:
+        """Run scipy's optimizer on ``f`` (batched psi of designs ``(m, h)``) from ``x0``;
+        return its stop message."""
 
     def minimize(self, problem, x0=None, checkpoint=None, resume=None):
         if resume is not None:
