@@ -32,7 +32,8 @@ hydra:
         tsopt-gather <multirun dir>                                 tabulate a sweep
     footer: |-
       Other top-level keys: device (cpu, cuda), threads, progress, figures, plot_points,
-      tight.rtol and tight.atol (the re-evaluation), resume, overwrite, checkpoint_every.
+      tight.rtol and tight.atol (the re-evaluation), resume, overwrite, checkpoint_every,
+      start.kind (nominal, random) and start.seed (where every optimization starts).
       A run writes into outputs/<date>/<time>/ (hydra.run.dir=<dir> to choose it).
       README.md describes the results, tracking=mlflow and the Python API;
       tsopt --hydra-help shows Hydra's own options.

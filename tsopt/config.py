@@ -189,6 +189,15 @@ class TightConf:
 
 
 @dataclass
+class StartConf:
+    """Where every optimization of the run starts: ``nominal`` (the model's values, e.g. Table 3)
+    or ``random`` (uniform in the bounds, drawn from ``seed``; see DesignSpace.random_start)."""
+
+    kind: str = "nominal"  # nominal | random
+    seed: int = 1
+
+
+@dataclass
 class NoTrackingConf:
     _target_: str = "tsopt.tracking.NullTracker"
 
@@ -220,6 +229,7 @@ class Config:
     sensitivity: SensitivityConf = field(default_factory=SensitivityConf)
     solver: SolverConf = field(default_factory=SolverConf)
     tight: TightConf = field(default_factory=TightConf)
+    start: StartConf = field(default_factory=StartConf)
     benchmark: Optional[BenchmarkConf] = None
     # constraints on the design variables of every problem of the run (eqs. 4-5, 7), e.g.
     #   constraints='[{expr: "40 - c - 5 * k"}]'  (h(p) >= 0); kind: eq for g(p) = 0

@@ -282,6 +282,14 @@ class DesignSpace:
         """The nominal design in scaled coordinates."""
         return self.to_unit({k: p.nominal for k, p in self.free.items()})
 
+    def random_start(self, seed: int) -> np.ndarray:
+        """A design drawn uniformly from the unit box, in scaled coordinates, for studies over
+        starting points. One draw per design parameter of the system (free or frozen, in the
+        model's order) and the free ones kept, so that the concepts of one seed start from the
+        same values of the parameters they share."""
+        u = np.random.default_rng(int(seed)).uniform(0.0, 1.0, len(self.all))
+        return np.array([u[i] for i, k in enumerate(self.all) if k in self.free], dtype=np.float64)
+
     def from_unit(self, u: np.ndarray | torch.Tensor | Sequence[float]) -> dict[str, torch.Tensor]:
         """Scaled vector(s) ``(h,)`` or ``(B, h)`` -> physical values of the free parameters.
 

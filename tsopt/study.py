@@ -87,6 +87,20 @@ def _problem(system, criterion, solver, cfg, name: str, groups: Sequence[str]) -
     )
 
 
+START_KINDS = ("nominal", "random")
+
+
+def _start(cfg, problem: DesignProblem) -> np.ndarray:
+    """The scaled start of a problem: the nominal design, or a seeded uniform draw (``start``)."""
+    kind = str(cfg.start.kind)
+    if kind not in START_KINDS:
+        raise ValueError(f"start.kind='{kind}' is unknown; allowed: {list(START_KINDS)}")
+    if kind == "nominal":
+        return problem.space.start()
+    _integer_at_least_one("start.seed", cfg.start.seed)
+    return problem.space.random_start(int(cfg.start.seed))
+
+
 def _label(concept: str, optimizer: str) -> str:
     return f"{concept}/{optimizer}"
 
@@ -110,6 +124,7 @@ def _run_all(cfg, system, criterion, solver, jobs, lockstep: bool, callbacks, ck
     every = int(cfg.checkpoint_every)
     for i, (concept, groups, opt_name, opt_cfg) in enumerate(jobs):
         problems[i] = pr = _problem(system, criterion, solver, cfg, concept, groups)
+        pr.x0 = x0 = _start(cfg, pr)
         opt = instantiate(opt_cfg)
         name = opt_name or opt.name
         label = _label(concept, name)
@@ -118,9 +133,9 @@ def _run_all(cfg, system, criterion, solver, jobs, lockstep: bool, callbacks, ck
             continue
         # history rows and tracker metrics under the run's own name (a benchmark's optimizer key)
         pr.callbacks = [lambda c, _o, e, cb=cb, name=name: cb(c, name, e) for cb in callbacks]
-        tracker.start_run(concept, name, pr.space.physical(pr.space.start()))
+        tracker.start_run(concept, name, pr.space.physical(x0))
         if opt.lockstep:
-            cma_runs.append((i, label, opt.begin(pr)))
+            cma_runs.append((i, label, opt.begin(pr, x0)))
             continue
         log.info("== %s optimization with %s", concept, name)
 
@@ -128,7 +143,7 @@ def _run_all(cfg, system, criterion, solver, jobs, lockstep: bool, callbacks, ck
             ckpt.data["lbfgs"][label] = state
             ckpt.save()
 
-        results[i] = opt.minimize(pr, checkpoint=save, resume=ckpt.data["lbfgs"].get(label))
+        results[i] = opt.minimize(pr, x0, checkpoint=save, resume=ckpt.data["lbfgs"].get(label))
         ckpt.data["done"][label] = results[i].to_dict()
         ckpt.save()
         tracker.end_run(concept, name, results[i].to_dict())
@@ -159,6 +174,7 @@ def _run_all(cfg, system, criterion, solver, jobs, lockstep: bool, callbacks, ck
     for i, (_, _, opt_name, _) in enumerate(jobs):
         if opt_name:
             results[i].optimizer = opt_name
+        results[i].x_start = problems[i].x0.tolist()
     return [results[i] for i in range(len(jobs))], [problems[i] for i in range(len(jobs))]
 
 
@@ -346,7 +362,7 @@ def _optimize(cfg: DictConfig, out: Path, data: dict, resume: bool) -> dict:
 def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> dict:
     log.info("re-evaluating the optima and starts of %d run(s) at the tight tolerance (rtol %g) ...", len(results), tight.rtol)
     psi_opt = psi_at_many(problems, [np.asarray(r.x) for r in results], tight)
-    psi_start = psi_at_many(problems, [p.space.start() for p in problems], tight)
+    psi_start = psi_at_many(problems, [p.x0 for p in problems], tight)
     for r, a, b in zip(results, psi_opt, psi_start):
         r.psi_tight, r.psi_initial_tight = a, b
     runs = [r.to_dict() for r in results]
@@ -364,6 +380,7 @@ def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> di
         "tight_solver": {"rtol": tight.rtol, "atol": tight.atol},
         "sensitivity": str(cfg.sensitivity.method),
         "n_failed": sum(r["n_failed"] for r in runs),
+        "start": {"kind": str(cfg.start.kind), "seed": int(cfg.start.seed) if cfg.start.kind == "random" else None},
         "runs": runs,
     }
     if reference is not None:

@@ -28,6 +28,7 @@ class OptimizationResult:
         wall_shared_with: the runs (``concept/optimizer``) that advanced in lockstep with this
             one, one batched solve per generation: ``wall_s`` is the whole group's time.
         history: per iteration ``{"iteration", "n_simulations", "psi_best"}``.
+        x_start: the scaled start (free parameters only), set by a study.
     """
 
     concept: str
@@ -50,6 +51,7 @@ class OptimizationResult:
     psi_tight: float | None = None
     psi_initial_tight: float | None = None
     seed: int | None = None
+    x_start: list[float] | None = None
 
     def to_dict(self) -> dict:
         def clean(v):
