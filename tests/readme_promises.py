@@ -27,7 +27,10 @@ def readme_experiments() -> dict[str, list[str]]:
 def assert_readme_outputs(experiment: str, out: Path) -> None:
     """Every file the README names for ``experiment`` is in ``out``, each PNG with its PDF."""
     files = {p.name for p in Path(out).iterdir()}
-    named = COMMON + ([] if experiment in SIMULATIONS else OPTIMIZATION) + readme_experiments()[experiment]
+    # the README: the optimization studies write convergence.png and trajectories.npz unless figures=false
+    figures = "\nfigures: false\n" not in (Path(out) / "config.yaml").read_text()
+    extra = [] if experiment in SIMULATIONS else OPTIMIZATION if figures else ["history.csv"]
+    named = COMMON + extra + readme_experiments()[experiment]
     for name in named:
         assert name in files, (experiment, name, sorted(files))
         if name.endswith(".png"):
