@@ -122,6 +122,8 @@ def summarize(runs: list[dict], rtol: float) -> dict:
             "simulations_to_success": _quartiles([h[0] for h in ok]),
             "wall_s_to_success": _quartiles([h[1] for h in ok]),
             "simulations_total": _quartiles([r["n_simulations"] for r in rs]),
+            "psi_reached": {"median": float(np.median([_final_psi(r) for r in rs])),
+                            "min": min(_final_psi(r) for r in rs), "max": max(_final_psi(r) for r in rs)},
             "psi_star": psi_star, "n_stalled": sum(_stalled(r) for r in rs),
             "runs": [{"seed": r["start_seed"], "psi_tight": r.get("psi_tight"), "psi_initial_tight": r.get("psi_initial_tight"),
                       "n_simulations": r["n_simulations"], "wall_s": r["wall_s"], "success": h is not None,
@@ -139,6 +141,10 @@ def _cell(q: dict | None, fmt: str) -> str:
     return f"{q['median']:{fmt}} ({q['q1']:{fmt}}-{q['q3']:{fmt}})"
 
 
+def _psi_cell(q: dict) -> str:
+    return f"{q['median']:.5g} ({q['min']:.5g}-{q['max']:.5g})"
+
+
 def markdown(summary: dict, references: dict) -> str:
     rtol = summary["rtol"]
     lines = [
@@ -147,14 +153,14 @@ def markdown(summary: dict, references: dict) -> str:
         "for that system and concept. Cost to success: simulations and wall time at the first iteration "
         "within that band, median (quartiles) over the successful runs. Simulations count every solve "
         "(a solve with sensitivities counts one). `stalled`: runs that stopped without moving from their start.", "",
-        "| system | concept | optimizer | kind | success | simulations to success | wall s to success | simulations in all | stalled |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| system | concept | optimizer | kind | success | simulations to success | wall s to success | simulations in all | psi reached: median (min-max) | stalled |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary["rows"]:
         lines.append(
             f"| {r['system']} | {r['concept']} | {r['optimizer']} | {r['kind']} | {r['n_success']}/{r['n_runs']} | "
             f"{_cell(r['simulations_to_success'], '.0f')} | {_cell(r['wall_s_to_success'], '.2f')} | "
-            f"{_cell(r['simulations_total'], '.0f')} | {r['n_stalled']} |")
+            f"{_cell(r['simulations_total'], '.0f')} | {_psi_cell(r['psi_reached'])} | {r['n_stalled']} |")
     lines += ["", "| system/concept | psi* (best found, tight) |", "|---|---|"]
     lines += [f"| {k} | {v:.10g} |" for k, v in summary["psi_star"].items()]
     for system, ref in references.items():
