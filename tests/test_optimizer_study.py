@@ -137,3 +137,16 @@ def test_the_readme_table_is_what_the_analysis_of_the_stored_sweep_gives():
     readme = (ROOT / "experiments/optimizers/README.md").read_text()
     assert body in readme
     assert body in (ROOT / "experiments/optimizers/results.md").read_text()
+
+
+def test_slsqp_stopping_at_its_start_under_a_huge_gradient_says_so():
+    """From the optimizer study's seed-1 global start (psi 2746, gradient ~4e5 in scaled units)
+    scipy's SLSQP reports success after one evaluation; the record's stop reason must not."""
+    model = tsopt.ElasticPendulum()
+    space = DesignSpace.for_concept(model, "global")
+    problem = tsopt.DesignProblem(model, tsopt.SquaredStateIntegral("theta"), space)
+    stalled = tsopt.SLSQP().minimize(problem, space.random_start(1))
+    assert stalled.n_simulations == 1 and np.allclose(stalled.x, space.random_start(1))
+    assert "did not move from its start" in stalled.stop_reason and "not a minimum" in stalled.stop_reason
+    moved = tsopt.SLSQP(maxiter=3).minimize(problem, space.random_start(2))
+    assert moved.n_simulations > 1 and "did not move" not in moved.stop_reason

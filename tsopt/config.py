@@ -13,7 +13,7 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 
 from tsopt.integrate.solver import Solver
-from tsopt.optim.optimizers import CMAES, LBFGSB, SLSQP, DifferentialEvolution, DualAnnealing, MultiStartLBFGSB, TrustConstr
+from tsopt.optim.optimizers import CMAES, LBFGSB, SLSQP, DifferentialEvolution, DualAnnealing, MultiStartLBFGSB, TrustConstr, TrustNewton
 from tsopt.systems.pendulum.model import TABLE3, ElasticPendulum
 from tsopt.systems.tmd.model import TunedMassDamper
 from tsopt.systems.tss import DEFAULTS as TSS_DEFAULTS
@@ -32,6 +32,7 @@ _SOLVER = _defaults(Solver)
 _LBFGSB, _SLSQP, _CMAES = _defaults(LBFGSB), _defaults(SLSQP), _defaults(CMAES)
 _TRUST, _MULTI = _defaults(TrustConstr), _defaults(MultiStartLBFGSB)
 _DE, _DA = _defaults(DifferentialEvolution), _defaults(DualAnnealing)
+_NEWTON = _defaults(TrustNewton)
 
 
 @dataclass
@@ -73,6 +74,9 @@ class SystemConf:
     model: Any = None
     criterion: Any = None
     report: Any = None  # a tsopt.report.StudyReport subclass (_target_); None: the generic report
+    # eq. (3): end each simulation at a root of H_end(t, x, p) instead of at t_end (the horizon),
+    # e.g. {_target_: tsopt.ZeroCrossing, state: theta, count: 4}; None: at t_end
+    final_condition: Any = None
 
 
 @dataclass
@@ -160,6 +164,20 @@ class DualAnnealingConf:
     no_local_search: bool = _DA["no_local_search"]
     seed: int = _DA["seed"]
     max_simulations: Optional[int] = _DA["max_simulations"]
+
+
+@dataclass
+class NewtonConf:
+    """Trust-region Newton (scipy trust-constr) with exact Hessian-vector products (tsopt.hessian)."""
+
+    _target_: str = "tsopt.TrustNewton"
+    maxiter: int = _NEWTON["maxiter"]
+    maxfun: int = _NEWTON["maxfun"]  # value+gradient evaluations
+    max_simulations: Optional[int] = _NEWTON["max_simulations"]  # all simulations, Hessian solves' members included
+    gtol: float = _NEWTON["gtol"]  # optimality tolerance, scaled units
+    xtol: float = _NEWTON["xtol"]  # trust-radius tolerance, scaled units
+    hessian: str = _NEWTON["hessian"]  # auto | second_order | reverse | fd (tsopt.hessian.METHODS)
+    full_hessian: bool = _NEWTON["full_hessian"]  # all h products per iterate in one batched solve
 
 
 @dataclass
@@ -262,6 +280,7 @@ def register_configs() -> None:
     cs.store(group="optimizer", name="cmaes_schema", node=CMAESConf)
     cs.store(group="optimizer", name="de_schema", node=DEConf)
     cs.store(group="optimizer", name="dual_annealing_schema", node=DualAnnealingConf)
+    cs.store(group="optimizer", name="newton_schema", node=NewtonConf)
     cs.store(group="sensitivity", name="sensitivity_schema", node=SensitivityConf)
     cs.store(group="solver", name="solver_schema", node=SolverConf)
     cs.store(group="benchmark", name="benchmark_schema", node=BenchmarkConf)
@@ -273,6 +292,10 @@ def register_configs() -> None:
              node=TSSSystemConf(name="tss", model=TSSConf(), criterion=TSSAttitudeConf()))
     # tuned mass damper; schemas defined below
     cs.store(group="system", name="tmd_schema", node=SystemConf(name="tmd", model=TMDConf(), criterion=SquaredStateConf(state="x1")))
+    # multi-criteria (issue 12, item 2); schemas defined at the end of this file
+    cs.store(group="system", name="pendulum_effort_schema",
+             node=SystemConf(model=PendulumConf(), criterion=MultiCriteriaConf(criteria=[SquaredStateConf(), SlidingModeEffortConf()])))
+    cs.store(group="optimizer", name="lexicographic_schema", node=LexicographicConf)
 
 
 _TSS = _defaults(TetheredSatelliteSystem)
@@ -369,3 +392,55 @@ class TMDConf:
     c_a: DerivedParamConf = field(default_factory=DerivedParamConf)  # N s/m
     g: DerivedParamConf = field(default_factory=DerivedParamConf)  # N s/m
     t_end: float = _TMD["t_end"]  # s
+
+
+# -- multi-criteria (issue 12, item 2) -----------------------------------------------------------
+
+from tsopt.criteria import SlidingModeEffort  # noqa: E402
+from tsopt.multicriteria import Lexicographic  # noqa: E402
+
+_EFFORT = _defaults(SlidingModeEffort)
+_LEX = _defaults(Lexicographic)
+
+
+@dataclass
+class SlidingModeEffortConf:
+    """Control effort int u''^2 dt of the suspension law, eq. (34) (tsopt.SlidingModeEffort)."""
+
+    _target_: str = "tsopt.SlidingModeEffort"
+    gain: str = _EFFORT["gain"]  # parameter name of k
+    angle: str = _EFFORT["angle"]  # state names the law reads
+    angle_rate: str = _EFFORT["angle_rate"]
+    weight: float = _EFFORT["weight"]
+
+
+@dataclass
+class MultiCriteriaConf:
+    """A vector of criteria psi_1..psi_n, scalarized (tsopt.multi_criteria, paper section 2.1).
+
+    scalarization: weighted_sum (weights), min_max (weights, reference, scale, rho) or
+    goal_attainment (goals, weights, rho); a key the method does not take must stay null.
+    rho: sharpness of the Kreisselmeier-Steinhauser surrogate gradient optimizers get for the
+    max-type methods (null: the class default). The hierarchical method is optimizer=lexicographic.
+    """
+
+    _target_: str = "tsopt.multi_criteria"
+    criteria: list[Any] = field(default_factory=list)
+    scalarization: str = "weighted_sum"
+    weights: Optional[list[float]] = None
+    goals: Optional[list[float]] = None
+    reference: Optional[list[float]] = None
+    scale: Optional[list[float]] = None
+    rho: Optional[float] = None
+
+
+@dataclass
+class LexicographicConf:
+    """Hierarchical multi-criteria optimization (tsopt.Lexicographic) of a multi-criteria system.criterion:
+    its members in priority order, each stage bounded by psi_j <= psi_j* + slack |psi_j*| + tolerance."""
+
+    _target_: str = "tsopt.Lexicographic"
+    slack: Any = _LEX["slack"]  # relative, one number or one per bounding stage
+    tolerance: Any = _LEX["tolerance"]  # absolute, likewise
+    order: Optional[list[int]] = _LEX["order"]  # member indices in priority order; null: as listed
+    stage: Any = field(default_factory=SLSQPConf)  # the optimizer of every stage: tsopt.SLSQP | TrustConstr | CMAES

@@ -16,7 +16,9 @@
   prefer ``"forward"``.
 
 All return gradients with respect to the scaled vector ``u`` of :class:`tsopt.params.DesignSpace`
-(``dpsi/du = dpsi/dp * (upper - lower)``), so every optimizer sees the same numbers.
+(``dpsi/du = dpsi/dp * (upper - lower)``), so every optimizer sees the same numbers. A criterion
+with a final condition (:class:`tsopt.integrate.events.UntilEvent`, eq. 3) is evaluated at each
+design's event by every method, and the gradient includes how the event time moves with the design.
 """
 
 from __future__ import annotations

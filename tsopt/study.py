@@ -15,9 +15,10 @@ import torch
 from hydra.utils import get_method, instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from tsopt.criteria import AbstractCriterion
+from tsopt.criteria import AbstractCriterion, AbstractMultiCriterion
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.integrate import Solver, simulate
+from tsopt.integrate import Solver, UntilEvent, simulate
+from tsopt.multicriteria import criteria_at_many
 from tsopt.optim import DesignProblem, OptimizationResult, minimize_lockstep, psi_at_many
 from tsopt.params import GROUPS, DesignSpace, design_parameters
 from tsopt.report import StudyReport, best_per_concept
@@ -71,6 +72,9 @@ def build(cfg: DictConfig) -> tuple[AbstractSystem, AbstractCriterion, Solver, S
     check_sensitivity(cfg.sensitivity.method, solver)
     system: AbstractSystem = instantiate(cfg.system.model).to(device)
     criterion: AbstractCriterion = instantiate(cfg.system.criterion)
+    if cfg.system.get("final_condition") is not None:  # eq. (3): psi at the event, not at t_end
+        criterion = UntilEvent(criterion, instantiate(cfg.system.final_condition))
+        criterion.bind(system)  # a misspelled state fails here, before any run starts
     tight = Solver(backend="auto", method="DOP853", rtol=float(cfg.tight.rtol), atol=float(cfg.tight.atol))
     return system, criterion, solver, tight
 
@@ -366,6 +370,9 @@ def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> di
     for r, a, b in zip(results, psi_opt, psi_start):
         r.psi_tight, r.psi_initial_tight = a, b
     runs = [r.to_dict() for r in results]
+    if isinstance(criterion, AbstractMultiCriterion):  # psi_1..psi_n of every optimum, one tight solve
+        for r, v in zip(runs, criteria_at_many(problems, [np.asarray(r["x"]) for r in runs], tight)):
+            r["psi_components"] = {"criteria": criterion.names(), "values": v}
     if hasattr(system, "physical_values"):  # a system whose design variables are normalized
         for r in runs:
             r["params_physical"] = system.physical_values(r["params"])

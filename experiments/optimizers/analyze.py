@@ -153,7 +153,8 @@ def markdown(summary: dict, references: dict) -> str:
         "for that system and concept. Cost to success: simulations and wall time at the first iteration "
         "within that band, median (quartiles) over the successful runs. Simulations count every solve "
         "(a solve with sensitivities counts one). `stalled`: runs that stopped without moving from their start.", "",
-        "| system | concept | optimizer | kind | success | simulations to success | wall s to success | simulations in all | psi reached: median (min-max) | stalled |",
+        "| system | concept | optimizer | kind | success | simulations to success | wall s to success | simulations in all "
+        "| psi reached: median (min-max) | stalled |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary["rows"]:

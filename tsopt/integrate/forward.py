@@ -27,6 +27,24 @@ from tsopt.integrate.methods import AbstractGradientMethod, Solution
 COMPLEX_STEP = 1e-20
 
 
+def complex_directions(values, names: Sequence[str], B: int, device) -> dict[str, torch.Tensor]:
+    """Parameter values for ``B * h`` complex-step members: member ``(b, j)`` is design ``b``
+    with ``i * COMPLEX_STEP`` added to ``names[j]``; the others repeated per direction."""
+    h = len(names)
+    eye = torch.eye(h, dtype=torch.float64, device=device)
+    vc = {}
+    for name, v in values.items():
+        v = v.detach()
+        if name in names:
+            base = v.expand(B).unsqueeze(1).expand(B, h)
+            vc[name] = torch.complex(base, COMPLEX_STEP * eye[names.index(name)].expand(B, h)).reshape(B * h)
+        elif v.ndim == 1:
+            vc[name] = v.repeat_interleave(h)
+        else:
+            vc[name] = v
+    return vc
+
+
 class _ExtendedForward(nn.Module):
     """``[x, q, S, S_q]'`` with the tangents by one batched complex-step evaluation."""
 
@@ -77,18 +95,7 @@ class ForwardSensitivity(AbstractGradientMethod):
         t_end = float(system.t_end)
         ref = next(iter(values.values()))
         h = len(wrt)
-        eye = torch.eye(h, dtype=torch.float64, device=ref.device)
-        vc = {}
-        for name, v in values.items():
-            v = v.detach()
-            if name in wrt:
-                base = v.expand(B).unsqueeze(1).expand(B, h)
-                vc[name] = torch.complex(base, COMPLEX_STEP * eye[wrt.index(name)].expand(B, h)).reshape(B * h)
-            elif v.ndim == 1:
-                vc[name] = v.repeat_interleave(h)
-            else:
-                vc[name] = v
-        pc = system.prepare(vc)
+        pc = system.prepare(complex_directions(values, wrt, B, ref.device))
         x0c = system.initial_state(pc).expand(B * h, n).reshape(B, h, n)
         if not x0c.is_complex():  # the start does not depend on any parameter in wrt
             x0c = x0c.to(torch.complex128)

@@ -19,6 +19,7 @@ import torch
 
 from tsopt.criteria import AbstractCriterion, NonSmoothCriterion
 from tsopt.dynamics.base import AbstractSystem
+from tsopt.integrate.events import AbstractFinalCondition, UntilEvent, simulate_until
 from tsopt.integrate.methods import AbstractGradientMethod, get_gradient_method
 from tsopt.integrate.solver import Solver
 
@@ -37,6 +38,11 @@ class Trajectory:
         failed: ``(B,)`` bool; ``reasons`` gives a message per failed design.
         params: the prepared parameters the solve used (real parts).
         nfev: right-hand-side evaluations (batched evaluations count once).
+        t_end: under a final condition (eq. 3, :mod:`tsopt.integrate.events`), each member's
+            end time ``(B,)`` (s): its event, or ``system.t_end`` where none was required.
+        x_end: under a final condition, each member's state at ``t_end`` ``(B, n)``.
+        dt_end: ``{name: (B,)}`` sensitivities of ``t_end`` (final condition, ``"forward"``).
+        event: ``(B,)`` bool, under a final condition: the member ended at its event.
     """
 
     t: torch.Tensor
@@ -49,6 +55,10 @@ class Trajectory:
     nfev: int = 0
     dpsi: dict[str, torch.Tensor] | None = None
     dx: dict[str, torch.Tensor] | None = None
+    t_end: torch.Tensor | None = None
+    x_end: torch.Tensor | None = None
+    dt_end: dict[str, torch.Tensor] | None = None
+    event: torch.Tensor | None = None
 
     @property
     def batch(self) -> int:
@@ -75,6 +85,7 @@ def simulate(
     solver: Solver | None = None,
     sensitivity: str | AbstractGradientMethod | None = None,
     wrt: Sequence[str] = (),
+    final_condition: AbstractFinalCondition | None = None,
 ) -> Trajectory:
     """Integrate ``system`` from its initial state to ``system.t_end`` with ``criterion``.
 
@@ -88,6 +99,11 @@ def simulate(
             ``"forward"``, or an object of :mod:`tsopt.integrate.methods`.
         wrt: parameter names for ``sensitivity="forward"``; default: those whose values
             require grad (the free parameters of a :class:`~tsopt.params.DesignSpace`).
+        final_condition: end each member's simulation at the root of ``H_end(t, x, p)``, eq. (3),
+            instead of at ``system.t_end`` (which becomes the horizon of the search), with psi
+            evaluated there and its gradient including ``d t_end / d p``; a criterion wrapped in
+            :class:`~tsopt.integrate.events.UntilEvent` brings its own. See
+            :mod:`tsopt.integrate.events` for the outputs (``t_end``, ``x_end``, ``event``).
 
     With ``sensitivity`` set, ``psi`` is connected to the design parameters that require grad
     (the module's own :class:`~tsopt.params.BoundedParameter` s, or overrides), whatever the
@@ -100,6 +116,13 @@ def simulate(
     """
     solver = solver or Solver()
     criterion = criterion if criterion is not None else _NullCriterion()
+    if isinstance(criterion, UntilEvent):
+        if final_condition is not None:
+            raise ValueError("simulate: the criterion is an UntilEvent with its own final condition; do not give "
+                             "final_condition= as well")
+        criterion, final_condition = criterion.criterion, criterion.condition
+    if final_condition is not None:
+        return simulate_until(system, criterion, final_condition, params, t_eval, solver, sensitivity, wrt)
     if isinstance(criterion, NonSmoothCriterion):
         return _simulate_nonsmooth(system, criterion, params, t_eval, solver, sensitivity)
     method = get_gradient_method(sensitivity, solver, wrt)

@@ -11,6 +11,7 @@ from tsopt.optim.optimizers import (
     DualAnnealing,
     MultiStartLBFGSB,
     TrustConstr,
+    TrustNewton,
     get_optimizer,
     minimize_lockstep,
     register_optimizer,
@@ -21,6 +22,7 @@ from tsopt.optim.result import OptimizationResult
 __all__ = [
     "AbstractOptimizer", "CMAES", "CMAESRun", "DEFAULT_FAILURE_PENALTY", "DesignProblem", "DifferentialEvolution",
     "DualAnnealing", "LBFGSB", "MultiStartLBFGSB",
-    "OPTIMIZERS", "OptimizationResult", "SLSQP", "TrustConstr", "evaluate_many", "get_optimizer", "minimize_lockstep", "psi_at_many",
+    "OPTIMIZERS", "OptimizationResult", "SLSQP", "TrustConstr", "TrustNewton",
+    "evaluate_many", "get_optimizer", "minimize_lockstep", "psi_at_many",
     "register_optimizer",
 ]

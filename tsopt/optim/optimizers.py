@@ -24,6 +24,8 @@ from scipy.optimize import BFGS, Bounds, NonlinearConstraint, differential_evolu
 from scipy.stats import qmc
 
 from tsopt.constraints import VIOLATION_TOL
+from tsopt.hessian import METHODS as HESSIAN_METHODS
+from tsopt.hessian import resolve as resolve_hessian
 from tsopt.optim.problem import DesignProblem, evaluate_many
 from tsopt.optim.result import OptimizationResult
 
@@ -135,7 +137,9 @@ class _ScipyGradient(AbstractOptimizer):
         _bounds_only(self, problem)
         return {}
 
-    def minimize(self, problem, x0=None, checkpoint=None, resume: dict | None = None):
+    @staticmethod
+    def _begin(problem, x0, resume: dict | None):
+        """The start, the run's state (fresh, or a checkpoint's with its counters) and its clock."""
         x0 = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
         problem.reset_counters()
         state = {"psi0": None, "best": math.inf, "x": x0.copy(), "it": 0, "elapsed": 0.0, "history": []}
@@ -143,13 +147,18 @@ class _ScipyGradient(AbstractOptimizer):
             state.update({k: v for k, v in resume.items() if k != "counters"})
             problem.load_counters(resume["counters"])
             state["x"] = x0 = np.asarray(state["x"], dtype=float)
+        return x0, state, time.perf_counter() - state["elapsed"]
+
+    def minimize(self, problem, x0=None, checkpoint=None, resume: dict | None = None):
+        x0, state, t0 = self._begin(problem, x0, resume)
         history: list[dict] = state["history"]
-        t0 = time.perf_counter() - state["elapsed"]
+        first: dict = {}  # the gradient at the start (not part of the checkpoint)
 
         def fun(u):
             if problem.n_gradients >= self.maxfun:
                 raise _Budget()
             psi, g = problem.value_and_grad(u)
+            first.setdefault("g0", np.asarray(g, dtype=float))
             # the best-so-far: the lowest psi among iterates that satisfy the constraints
             if psi < state["best"] and problem.constraints.violation(u) <= VIOLATION_TOL:
                 state["best"], state["x"] = psi, np.array(u, dtype=float)
@@ -185,7 +194,7 @@ class _ScipyGradient(AbstractOptimizer):
                 fun, x0, jac=True, method=self.method, bounds=self._bounds(problem),
                 callback=callback, options=self._options(remaining), **self._constraints(problem),
             )
-            stop = str(res.message)
+            stop = str(res.message) + _stalled(problem, x0, first.get("g0"), state["psi0"])
         except _Budget:
             stop = f"budget reached (maxiter={self.maxiter}, maxfun={self.maxfun})"
         if not math.isfinite(state["best"]) and "last" in state:  # no iterate was feasible: report the last
@@ -193,6 +202,21 @@ class _ScipyGradient(AbstractOptimizer):
         state.pop("last", None)
         rec = self._record(problem, state["x"], state["best"], state["psi0"], t0, stop, history)
         return rec
+
+
+def _stalled(problem: DesignProblem, x0: np.ndarray, g, psi0) -> str:
+    """A note for a run that ended where it started with one evaluation although the projected
+    gradient there is not zero: SLSQP declares convergence so when its first step fails under a
+    very large gradient (experiments/optimizers/README.md), and its message alone would claim success."""
+    if g is None or problem.n_gradients > 1 or len(problem.constraints):
+        return ""
+    x0 = np.asarray(x0, dtype=float)
+    pg = np.where(((x0 <= 0.0) & (g > 0)) | ((x0 >= 1.0) & (g < 0)), 0.0, g)
+    size = float(np.max(np.abs(pg))) if len(pg) else 0.0
+    if size <= 1e-6 * max(1.0, abs(float(psi0 or 0.0))):
+        return ""
+    return (f"; but it did not move from its start, where the projected gradient is {size:.3g} (scaled units): "
+            "not a minimum (try optimizer=lbfgsb)")
 
 
 class _Budget(Exception):
@@ -379,6 +403,141 @@ class TrustConstr(_ScipyGradient):
         upper = np.where(ineq, np.inf, 0.0)
         return {"constraints": [NonlinearConstraint(cs.values, lower, upper, jac=cs.jacobian, hess=BFGS())],
                 "hess": BFGS()}
+
+
+#: how far inside the unit box :class:`TrustNewton` starts from a start on its boundary: the interior
+#: point's iterates keep a design on a bound there (from the tuned mass damper's nominal gain g = 0
+#: it ended at psi 4.2 where L-BFGS-B found 0.247 at g's upper bound)
+INTERIOR = 1e-3
+
+
+class TrustNewton(_ScipyGradient):
+    """Trust-region Newton with exact second-order information:
+    ``scipy.optimize.minimize(method="trust-constr", jac=True, hessp=..., bounds=Bounds(0, 1,
+    keep_feasible=True))``, the products ``H(u) v`` from :meth:`DesignProblem.hessp`
+    (:mod:`tsopt.hessian`: directional second-order sensitivities on the compiled and scipy
+    backends, reverse over reverse on torchdiffeq). Constraints are taken as
+    :class:`TrustConstr` takes them (exact Jacobians, BFGS for their Hessians).
+
+    Every simulated design stays inside the box (``keep_feasible``); a start on the boundary is
+    evaluated there and the iterations start :data:`INTERIOR` inside. With ``full_hessian`` the
+    first product asked at an iterate computes all ``h`` products with the unit vectors in one
+    batched solve and scipy's conjugate-gradient products there are read from that matrix (for a
+    handful of design variables the whole Hessian costs about what one product does); else every
+    product is its own solve. Checkpoint and resume as :class:`LBFGSB`.
+
+    Args:
+        maxiter: iterations. maxfun: value+gradient evaluations.
+        max_simulations: all simulations, the members of the Hessian solves included (``None``:
+            no limit beyond ``maxfun``); a product that would exceed it stops the run.
+        gtol: optimality tolerance (gradient of the barrier Lagrangian, scaled units).
+        xtol: trust-radius tolerance (scaled units).
+        hessian: a method of :data:`tsopt.hessian.METHODS` (``auto``: see :func:`tsopt.hessian.resolve`).
+        full_hessian: see above.
+    """
+
+    name = "newton"
+    method = "trust-constr"
+
+    def __init__(self, maxiter: int = 100, gtol: float = 1e-10, xtol: float = 1e-10, maxfun: int = 150,
+                 max_simulations: int | None = None, hessian: str = "auto", full_hessian: bool = True) -> None:
+        super().__init__(maxiter=maxiter, gtol=gtol, maxfun=maxfun)
+        self.xtol = float(xtol)
+        if not self.xtol > 0:
+            raise ValueError(f"newton.xtol={xtol} must be > 0")
+        if hessian not in HESSIAN_METHODS:
+            raise ValueError(f"newton.hessian='{hessian}' is unknown; allowed: {list(HESSIAN_METHODS)}")
+        self.hessian, self.full_hessian = hessian, bool(full_hessian)
+        self.max_simulations = None if max_simulations is None else _positive_int("newton", "max_simulations", max_simulations)
+
+    def _spent(self, problem, more: int, gradient: bool) -> bool:
+        """Would ``more`` simulations (a value+gradient evaluation when ``gradient``) exceed a budget?"""
+        ms = self.max_simulations
+        return (gradient and problem.n_gradients >= self.maxfun) or (ms is not None and problem.n_simulations + more > ms)
+
+    def minimize(self, problem, x0=None, checkpoint=None, resume: dict | None = None):
+        x0, state, t0 = self._begin(problem, x0, resume)
+        history: list[dict] = state["history"]
+        h = problem.dim
+        cache: dict = {"x": None, "H": None}
+        method = self.hessian if self.hessian != "auto" else resolve_hessian(
+            problem.system, problem.gradient_criterion, problem.space, problem.solver)
+        # simulations per value+gradient evaluation, and per Hessian-vector product
+        vg_cost = 1 + 2 * h if problem.sensitivity == "fd" else 1
+        hv_cost = 3 if method == "fd" else 1
+
+        def entry(it):
+            return {"iteration": it, "n_simulations": problem.n_simulations, "psi_best": _finite(state["best"]),
+                    "elapsed_s": round(time.perf_counter() - t0, 3) if it else 0.0, "n_hessp": problem.n_hessp}
+
+        def fun(u):
+            if self._spent(problem, vg_cost, True):
+                raise _Budget()
+            psi, g = problem.value_and_grad(u)
+            if psi < state["best"] and problem.constraints.violation(u) <= VIOLATION_TOL:
+                state["best"], state["x"] = psi, np.array(u, dtype=float)
+            state["last"] = (psi, np.array(u, dtype=float))
+            if state["psi0"] is None:
+                state["psi0"] = psi
+                history.append(entry(0))
+                problem.notify(self.name, history[-1])
+            return psi, g
+
+        def hessp(u, v):
+            u, v = np.asarray(u, dtype=float), np.ravel(v)
+            if not self.full_hessian:
+                if self._spent(problem, hv_cost, False):
+                    raise _Budget()
+                return problem.hessp(u, v, method)
+            if cache["x"] is None or not np.array_equal(cache["x"], u):
+                if self._spent(problem, h * hv_cost, False):
+                    raise _Budget()
+                H = problem.hessp(u, np.eye(h), method)
+                cache["x"], cache["H"] = u.copy(), 0.5 * (H + H.T)
+            return cache["H"] @ v
+
+        def callback(*args):
+            state["it"] += 1
+            state["elapsed"] = time.perf_counter() - t0
+            history.append(entry(state["it"]))
+            problem.notify(self.name, history[-1])
+            log.info("[%s newton] iter %3d  sims %4d  hessp %4d  best psi %.10g  (%.1f s)", problem.name,
+                     state["it"], problem.n_simulations, problem.n_hessp, state["best"], state["elapsed"])
+            if checkpoint is not None:
+                checkpoint({**{k: v for k, v in state.items() if k != "last"}, "x": state["x"].tolist(),
+                            "counters": problem.counters()})
+
+        remaining = self.maxiter - state["it"]
+        extra = {}
+        cs = problem.constraints
+        if len(cs):  # as TrustConstr, without its BFGS for the objective (whose products are exact here)
+            upper = np.where(cs.kinds == "ineq", np.inf, 0.0)
+            extra["constraints"] = [NonlinearConstraint(cs.values, np.zeros(len(cs)), upper, jac=cs.jacobian, hess=BFGS())]
+        # The interior point's multiplier estimates make its optimality small near an active bound
+        # before the iterate gets there: with scipy's barrier defaults it stopped at k = 0.9996 of the
+        # box where the pendulum's controller optimum is the bound (psi 4e-5 relative above
+        # L-BFGS-B's). A small barrier from the start and gtol 1e-10 reach it to 2e-6 (psi 2e-7 above).
+        options = {"maxiter": remaining, "gtol": self.gtol, "xtol": self.xtol, "initial_barrier_parameter": 1e-8,
+                   "initial_barrier_tolerance": 1e-8}
+        try:
+            if remaining <= 0:
+                raise _Budget()
+            inner = np.clip(x0, INTERIOR, 1.0 - INTERIOR)
+            if state["psi0"] is None and not np.array_equal(inner, x0):
+                fun(x0)  # psi of the start itself, then the interior point starts inside the box
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="delta_grad == 0.0", category=UserWarning)
+                res = minimize(fun, inner, jac=True, hessp=hessp, method=self.method,
+                               bounds=Bounds(np.zeros(h), np.ones(h), keep_feasible=True), callback=callback,
+                               options=options, **extra)
+            stop = str(res.message)
+        except _Budget:
+            stop = f"budget reached (maxiter={self.maxiter}, maxfun={self.maxfun}, max_simulations={self.max_simulations})"
+        if not math.isfinite(state["best"]) and "last" in state:  # no iterate was feasible: report the last
+            state["best"], state["x"] = state["last"][0], state["last"][1]
+        state.pop("last", None)
+        stop += f"; {problem.n_gradients} value+gradient evaluations, {problem.n_hessp} Hessian-vector products"
+        return self._record(problem, state["x"], state["best"], state["psi0"], t0, stop, history)
 
 
 class CMAES(AbstractOptimizer):
@@ -712,7 +871,7 @@ class DualAnnealing(_ScipyGlobal):
 
 
 OPTIMIZERS = {"lbfgsb": LBFGSB, "multistart": MultiStartLBFGSB, "slsqp": SLSQP, "trust_constr": TrustConstr, "cmaes": CMAES,
-              "de": DifferentialEvolution, "dual_annealing": DualAnnealing}
+              "de": DifferentialEvolution, "dual_annealing": DualAnnealing, "newton": TrustNewton}
 
 
 def get_optimizer(name: str, **kwargs) -> AbstractOptimizer:

@@ -10,8 +10,9 @@ import numpy as np
 import torch
 
 from tsopt.constraints import ConstraintSet, as_constraints
-from tsopt.criteria import AbstractCriterion, NonSmoothCriterion
+from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
+from tsopt.hessian import hessian_vector_product
 from tsopt.integrate import Solver, simulate
 from tsopt.params import DesignSpace
 from tsopt.sensitivity import Evaluation, check_sensitivity, full_params, value_and_grad
@@ -58,7 +59,7 @@ class DesignProblem:
         self.system, self.criterion, self.space = system, criterion, space
         #: what gradient evaluations differentiate: the criterion, or the smooth surrogate of a
         #: non-differentiable one (values of :meth:`evaluate` are always the true criterion)
-        self.gradient_criterion = criterion.surrogate() if isinstance(criterion, NonSmoothCriterion) else criterion
+        self.gradient_criterion = criterion.surrogate()  # itself, unless it is not differentiable
         self.solver = solver or Solver()
         check_sensitivity(sensitivity, self.solver)
         self.sensitivity = sensitivity
@@ -76,17 +77,19 @@ class DesignProblem:
 
     def counters(self) -> dict:
         return {"n_simulations": self.n_simulations, "n_gradients": self.n_gradients, "n_failed": self.n_failed,
-                "failure_reasons": dict(self.failure_reasons)}
+                "failure_reasons": dict(self.failure_reasons), "n_hessp": self.n_hessp}
 
     def load_counters(self, c: dict) -> None:
         self.n_simulations, self.n_gradients, self.n_failed = c["n_simulations"], c["n_gradients"], c["n_failed"]
         self.failure_reasons = dict(c["failure_reasons"])
+        self.n_hessp = int(c.get("n_hessp", 0))
 
     def reset_counters(self) -> None:
         self.n_simulations = 0
         self.n_gradients = 0
         self.n_failed = 0
         self.failure_reasons: dict[str, int] = {}
+        self.n_hessp = 0  # Hessian-vector products (hessp)
 
     @property
     def dim(self) -> int:
@@ -122,6 +125,20 @@ class DesignProblem:
         self._account(ev.failed, ev.reasons, ev.n_simulations)
         self.n_gradients += len(ev.psi)
         return ev
+
+    def hessp(self, u, V, method: str = "auto") -> np.ndarray:
+        """Hessian-vector products ``H(u) v`` ``(k, h)`` of :attr:`gradient_criterion` at one scaled
+        design ``u`` ``(h,)`` for directions ``V`` ``(k, h)`` (or ``(h,)``: returns ``(h,)``), all
+        ``k`` in one batched solve (:func:`tsopt.hessian.hessian_vector_product`, ``method`` one
+        of :data:`tsopt.hessian.METHODS`). Counts its batch members in ``n_simulations`` and the
+        products in ``n_hessp``; a failed solve gives zeros (no curvature) and is counted."""
+        V = np.asarray(V, dtype=float)
+        hv = hessian_vector_product(self.system, self.gradient_criterion, self.space, np.asarray(u, dtype=float),
+                                    np.atleast_2d(V), self.solver, method)
+        self._account(hv.failed, hv.reasons, hv.n_simulations)
+        self.n_hessp += len(hv.hv)
+        out = np.where(hv.failed[:, None], 0.0, hv.hv)
+        return out[0] if V.ndim == 1 else out
 
     def params(self, u) -> dict[str, float]:
         """All design parameters (physical, frozen at nominal) for one scaled design."""
