@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+import tsopt
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.integrate import Solver
 from tsopt.optim import (
@@ -328,3 +329,38 @@ def test_problem_and_registry_errors(system):
     with pytest.raises(KeyError, match="nelder"):
         get_optimizer("nelder")
     assert isinstance(get_optimizer("cmaes", seed=4), CMAES)
+
+
+# -- every registered optimizer: inside the bounds, within its budget ------------------------------
+def _budgeted(name: str):
+    """(optimizer with a small budget, the budget it must honour, the overshoot its check allows)."""
+    if name in ("cmaes", "de", "dual_annealing", "newton"):
+        kw = {"max_simulations": 25}
+        if name == "de":
+            kw.update(popsize=3)  # 6 members per generation
+        opt = tsopt.get_optimizer(name, **kw)
+        # population methods check the budget between generations: at most one generation over
+        over = {"cmaes": 5, "de": 5}.get(name, 0)
+        return opt, ("n_simulations", 25, over)
+    opt = tsopt.get_optimizer(name, maxfun=4, **({"n_starts": 2} if name == "multistart" else {}))
+    return opt, ("n_gradients", 4 * (2 if name == "multistart" else 1), 0)  # multistart: per start
+
+
+@pytest.mark.parametrize("name", sorted(set(tsopt.optim.optimizers.OPTIMIZERS) - {"lexicographic"}))
+def test_every_optimizer_stays_in_bounds_and_honours_its_budget(name):
+    """The issue's promise for every optimizer behind the config group (lexicographic is a driver of
+    stage optimizers on a multi-criterion, tested in tests/test_multicriteria.py)."""
+    from test_constraints import SOLVER, TwoDecays
+
+    system = TwoDecays()
+    space = tsopt.DesignSpace(system, ["structural"])
+    crit = tsopt.WeightedSum([tsopt.SquaredStateIntegral("x1"), tsopt.SquaredStateIntegral("x2")], [1.0, 1.0])
+    problem = tsopt.DesignProblem(system, crit, space, SOLVER, name="structural")
+    opt, (counter, budget, over) = _budgeted(name)
+    r = opt.minimize(problem)
+    x = np.asarray(r.x)
+    assert np.all((x >= 0) & (x <= 1)), x
+    for k, (lo, hi) in zip(space.names, space.bounds()):
+        assert lo <= r.params[k] <= hi
+    assert getattr(r, counter) <= budget + over, (counter, getattr(r, counter), budget)
+    assert r.feasible

@@ -20,7 +20,15 @@ from collections.abc import Sequence
 
 import cma
 import numpy as np
-from scipy.optimize import BFGS, Bounds, NonlinearConstraint, differential_evolution, dual_annealing, minimize
+from scipy.optimize import (
+    BFGS,
+    Bounds,
+    NonlinearConstraint,
+    OptimizeResult,
+    differential_evolution,
+    dual_annealing,
+    minimize,
+)
 from scipy.stats import qmc
 
 from tsopt.constraints import VIOLATION_TOL
@@ -289,8 +297,13 @@ class MultiStartLBFGSB(AbstractOptimizer):
         history: list[dict] = []
         options = {"maxiter": self.maxiter, "ftol": self.ftol, "gtol": self.gtol, "maxfun": self.maxfun}
 
+        asks = [0] * k  # value+gradient evaluations per start: maxfun is a hard budget, as for LBFGSB
+
         def make_fun(i):
             def fun(u):
+                if asks[i] >= self.maxfun:
+                    raise _Budget()  # scipy checks maxfun only between iterations, and overshoots it
+                asks[i] += 1
                 with cv:
                     asked[i] = np.array(u, dtype=float)
                     cv.notify_all()
@@ -302,6 +315,8 @@ class MultiStartLBFGSB(AbstractOptimizer):
             try:
                 out = minimize(make_fun(i), X0[i], jac=True, method="L-BFGS-B", bounds=problem.space.unit_bounds(),
                                options=options)
+            except _Budget:
+                out = OptimizeResult(success=False, message=f"budget reached (maxfun={self.maxfun})")
             except BaseException as err:  # handed to the coordinator, which re-raises it
                 out = err
             with cv:
