@@ -262,3 +262,39 @@ def test_a_max_type_scalarization_keeps_its_smooth_surrogate_under_a_final_condi
     assert type(smooth.criterion) is type(crit.surrogate())
     plain = UntilEvent(tsopt.SquaredStateIntegral("theta"), tsopt.ZeroCrossing(state="theta", count=2))
     assert plain.surrogate() is plain
+
+
+def test_the_tether_ends_at_a_depth_per_member():
+    """The tether until the payload reaches a depth (issue 12's second example): each member of a
+    batch (two tether stiffnesses) stops at its own crossing, as it does solved alone, and the
+    event time's derivative agrees with central differences."""
+    from tsopt.systems.tss import TetheredSatelliteSystem
+
+    model = TetheredSatelliteSystem(n=2, t_end=200.0, control="longitudinal")
+    solver = tsopt.Solver(backend="scipy", rtol=1e-9, atol=1e-9)
+    # the payload's radial coordinate P_x starts at -20019 m and rises: the event is its crossing of -19950 m
+    depth = tsopt.StateThreshold(state="P_x", value=-19950.0)
+    EA = model.EA.item()
+    batch = tsopt.simulate(model, None, {"EA": torch.tensor([EA, 0.5 * EA], dtype=torch.float64)},
+                           final_condition=depth, solver=solver)
+    assert not batch.failed.any() and batch.event.all()
+    assert 60.0 < float(batch.t_end[0]) < float(batch.t_end[1]) < 120.0
+    for j, value in enumerate((EA, 0.5 * EA)):
+        solo = tsopt.simulate(model, None, {"EA": torch.tensor(value, dtype=torch.float64)}, final_condition=depth,
+                              solver=solver)
+        assert float(solo.t_end[0]) == pytest.approx(float(batch.t_end[j]), rel=1e-9)
+    fwd = tsopt.simulate(model, None, {"EA": torch.tensor(EA, dtype=torch.float64)}, final_condition=depth,
+                         solver=solver, sensitivity="forward", wrt=["EA"])
+    h = 1e-3 * EA
+    t_plus, t_minus = (float(tsopt.simulate(model, None, {"EA": torch.tensor(EA + s, dtype=torch.float64)},
+                                            final_condition=depth, solver=solver).t_end[0]) for s in (h, -h))
+    assert float(fwd.dt_end["EA"][0]) == pytest.approx((t_plus - t_minus) / (2 * h), rel=1e-4)
+
+
+def test_the_tether_takes_a_final_condition_from_the_config():
+    from tsopt.study import build
+
+    cfg = compose_config(["system=tss_deorbit", "system.n=2",
+                          "system.final_condition={_target_: tsopt.StateThreshold, state: P_x, value: -19950}"])
+    _, criterion, _, _ = build(cfg)
+    assert isinstance(criterion, tsopt.UntilEvent) and criterion.condition.state == "P_x"

@@ -30,8 +30,9 @@ penalty), ``"horizon"`` evaluates psi at ``system.t_end`` instead (continuous wh
 time reaches the horizon, with a kink in the gradient there).
 
 Like right-hand sides and criteria, ``H`` must be complex-analytic (the complex step). Under a
-final condition the right-hand side receives ``t`` as a ``(B,)`` array (each member's own time);
-models that need a scalar time cannot be used with one.
+final condition the right-hand side receives ``t`` as a ``(B,)`` array (each member's own time):
+a model whose right-hand side uses the time must broadcast it per member (the tether does, for its
+reference orbit; ``tests/test_events.py`` runs it until the payload reaches a depth).
 """
 
 from __future__ import annotations

@@ -70,11 +70,14 @@ class Kinematics:
         return xp.cos(phase), xp.sin(phase)
 
     def reference_orbit(self, t, xp, cs=None):
-        """Position (m) and velocity (m/s) of the reference orbit at ``t``, each ``(3,)``."""
+        """Position (m) and velocity (m/s) of the reference orbit at ``t``, each ``(3,)``; at one
+        time per member, ``t`` ``(B,)``, each ``(B, 1, 3)`` (against positions ``(B, N, 3)``)."""
         co, si = self.reference_phase(t, xp) if cs is None else cs
         zero = 0.0 * co
         Xref = xp.stack([self.R0 * co, self.R0 * si, zero], axis=-1)
         Vref = xp.stack([-self.R0 * self.W * si, self.R0 * self.W * co, zero], axis=-1)
+        if getattr(co, "ndim", 0) == 1:  # one time per member (a final condition's rescaled time): (B, 1, 3)
+            Xref, Vref = Xref[:, None, :], Vref[:, None, :]
         return Xref, Vref
 
     def absolute(self, t, x):
