@@ -7,6 +7,8 @@
 defaults:
   - /optimizer@benchmark.optimizer_configs.lbfgsb: lbfgsb
   - /optimizer@benchmark.optimizer_configs.slsqp: slsqp
+  - /optimizer@benchmark.optimizer_configs.trust_constr: trust_constr
+  - /optimizer@benchmark.optimizer_configs.newton: newton
   - /optimizer@benchmark.optimizer_configs.multistart: multistart
   - /optimizer@benchmark.optimizer_configs.cmaes: cmaes
   - /optimizer@benchmark.optimizer_configs.de: de
@@ -42,5 +44,5 @@ hydra:
   sweeper:
     params:
       system: pendulum,tmd
-      benchmark.optimizers: "[lbfgsb],[slsqp],[multistart],[cmaes],[de],[dual_annealing]"
+      benchmark.optimizers: "[lbfgsb],[slsqp],[trust_constr],[newton],[multistart],[cmaes],[de],[dual_annealing]"
       start.seed: range(1,11)
