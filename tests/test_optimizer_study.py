@@ -132,7 +132,7 @@ def test_the_readme_table_is_what_the_analysis_of_the_stored_sweep_gives():
     """experiments/optimizers/README.md shows the table analyze.py computes from study/ today."""
     an = _analyze()
     runs, references = an.load_runs(ROOT / "experiments/optimizers/study")
-    assert len(runs) == 2 * 6 * 10 * 3  # systems x optimizers x seeds x concepts
+    assert len(runs) == 2 * 8 * 10 * 3  # systems x optimizers x seeds x concepts
     body = an.markdown(an.summarize(runs, 1e-3), references).split("\n", 2)[2]
     readme = (ROOT / "experiments/optimizers/README.md").read_text()
     assert body in readme

@@ -23,7 +23,7 @@ experiment_name: optimizer_study
 start:
   kind: random
   seed: 1
-figures: false  # 120 runs: the analysis script draws the one figure that compares them
+figures: false  # 160 runs: the analysis script draws the one figure that compares them
 progress: false
 benchmark:
   name: optimizer_study
