@@ -203,7 +203,7 @@ def test_newton_reaches_warburtons_optimum_inside_the_bounds():
     assert r.params["k_a"] == pytest.approx(best["k_a"], rel=1e-3) and r.params["c_a"] == pytest.approx(best["c_a"], rel=1e-3)
     assert all(0.0 <= v <= 1.0 for v in r.x) and r.feasible and r.optimizer == "newton"
     assert r.psi < r.psi_initial and r.n_failed == 0
-    assert pr.n_hessp > 0 and r.n_simulations == r.n_gradients + pr.n_hessp  # forward: one solve each
+    assert pr.n_hessp > 0 and r.n_hessp == pr.n_hessp and r.n_simulations == r.n_gradients + r.n_hessp  # forward: one solve each
     its = [h["iteration"] for h in r.history]
     assert its == sorted(its) and its[0] == 0 and r.history[-1]["psi_best"] == pytest.approx(r.psi, rel=1e-12)
     assert r.history[-1]["n_hessp"] == pr.n_hessp

@@ -11,7 +11,7 @@ def sliding_mode_acceleration(
     """Suspension acceleration of eq. (34): ``u'' = -k theta theta'``.
 
     Args:
-        gain: ``k`` in m/(s^2 rad^2), ``()`` or ``(B,)``.
+        gain: ``k`` in m/(s rad^2) (m/s^2 from rad times rad/s), ``()`` or ``(B,)``.
         angle: ``theta`` (rad), ``(B,)``.
         angle_rate: ``theta'`` (rad/s), ``(B,)``.
 

@@ -552,7 +552,9 @@ class TrustNewton(_ScipyGradient):
             state["best"], state["x"] = state["last"][0], state["last"][1]
         state.pop("last", None)
         stop += f"; {problem.n_gradients} value+gradient evaluations, {problem.n_hessp} Hessian-vector products"
-        return self._record(problem, state["x"], state["best"], state["psi0"], t0, stop, history)
+        rec = self._record(problem, state["x"], state["best"], state["psi0"], t0, stop, history)
+        rec.n_hessp = problem.n_hessp
+        return rec
 
 
 class CMAES(AbstractOptimizer):

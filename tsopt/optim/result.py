@@ -29,6 +29,7 @@ class OptimizationResult:
             one, one batched solve per generation: ``wall_s`` is the whole group's time.
         history: per iteration ``{"iteration", "n_simulations", "psi_best"}``.
         x_start: the scaled start (free parameters only), set by a study.
+        n_hessp: Hessian-vector products (``optimizer=newton``; 0 for the others).
     """
 
     concept: str
@@ -52,6 +53,7 @@ class OptimizationResult:
     psi_initial_tight: float | None = None
     seed: int | None = None
     x_start: list[float] | None = None
+    n_hessp: int = 0
 
     def to_dict(self) -> dict:
         def clean(v):
