@@ -298,3 +298,78 @@ def test_the_tether_takes_a_final_condition_from_the_config():
                           "system.final_condition={_target_: tsopt.StateThreshold, state: P_x, value: -19950}"])
     _, criterion, _, _ = build(cfg)
     assert isinstance(criterion, tsopt.UntilEvent) and criterion.condition.state == "P_x"
+
+
+# -- found in review: each of these was silently wrong or crashed -----------------------------------
+def test_a_fixed_step_stays_a_physical_step_under_a_final_condition():
+    """rk4 with step_size h ends at the 7th zero of x as accurately as the same rk4 over that fixed
+    horizon (before, h was a step in rescaled time, T h seconds: 65 % error in psi)."""
+    w, k = 2.0, 7
+    t_k = (k - 0.5) * math.pi / w  # the undamped oscillator's k-th zero
+    exact = t_k / 2 + math.sin(2 * w * t_k) / (4 * w)
+    rk4 = tsopt.Solver(backend="torchdiffeq", method="rk4", options={"step_size": 0.05})
+    tr = tsopt.simulate(Oscillator(), tsopt.SquaredStateIntegral("x"), designs([w], [0.0]), solver=rk4,
+                        final_condition=tsopt.ZeroCrossing("x", count=k))
+    fixed = Oscillator()
+    fixed.t_end = t_k
+    ref = tsopt.simulate(fixed, tsopt.SquaredStateIntegral("x"), designs([w], [0.0]), solver=rk4)
+    assert abs(float(tr.psi[0]) - exact) < 10 * abs(float(ref.psi[0]) - exact) + 1e-9
+
+
+def test_an_event_ending_member_of_a_multi_criterion_is_refused():
+    ue = tsopt.UntilEvent(tsopt.SquaredStateIntegral("x"), tsopt.ZeroCrossing("x", count=2))
+    with pytest.raises(ValueError, match="ends at a final condition"):
+        tsopt.WeightedSum([ue, tsopt.SquaredStateIntegral("v")])
+
+
+class _TimeWeighted(tsopt.AbstractCriterion):
+    """int t x^2 dt, written for a scalar t only."""
+
+    n_integrands = 1
+
+    def integrand(self, t, x, xdot, p):
+        return t * x[..., 0:1] ** 2
+
+
+def test_an_integrand_that_cannot_take_one_time_per_member_says_why():
+    with pytest.raises(ValueError, match=r"t is one time per member, shape \(B,\)"):
+        tsopt.simulate(Oscillator(), _TimeWeighted(), designs([2.0, 1.0], [0.0, 0.0]), solver=SOLVER,
+                       final_condition=tsopt.ZeroCrossing("x", count=2))
+
+
+def test_a_multi_criterion_under_a_final_condition_reports_its_components_at_the_event():
+    from tsopt.multicriteria import criteria_vector
+
+    crit = tsopt.WeightedSum([tsopt.SquaredStateIntegral("x"), tsopt.SquaredStateIntegral("v")])
+    ue = tsopt.UntilEvent(crit, tsopt.ZeroCrossing("x", count=2))
+    ue.bind(Oscillator())
+    v = criteria_vector(Oscillator(), ue, designs([2.0, 1.0], [0.0, 0.0]), SOLVER)
+    for j, w in enumerate((2.0, 1.0)):  # undamped: psi_x = t/2 + sin(2wt)/(4w), psi_v = w^2 (t/2 - sin(2wt)/(4w))
+        t2 = 1.5 * math.pi / w
+        assert v[j, 0] == pytest.approx(t2 / 2 + math.sin(2 * w * t2) / (4 * w), rel=1e-8)
+        assert v[j, 1] == pytest.approx(w * w * (t2 / 2 - math.sin(2 * w * t2) / (4 * w)), rel=1e-8)
+    assert float(tsopt.simulate(Oscillator(), ue, designs([2.0], [0.0]), solver=SOLVER).psi[0]) == pytest.approx(
+        v[0].sum(), rel=1e-8)
+
+
+def test_reverse_hessian_products_are_refused_under_a_final_condition():
+    from tsopt.hessian import hessian_vector_product
+
+    pend = tsopt.ElasticPendulum(t_end=10.0)
+    space = tsopt.DesignSpace.for_concept(pend, "controller")
+    ue = tsopt.UntilEvent(tsopt.SquaredStateIntegral("theta"), tsopt.ZeroCrossing("theta_dot", count=4))
+    ue.bind(pend)
+    solver = tsopt.Solver(backend="torchdiffeq", method="dopri5")
+    with pytest.raises(ValueError, match="method='fd'"):
+        hessian_vector_product(pend, ue, space, space.start(), np.ones(1), solver, method="reverse")
+
+
+def test_the_lexicographic_optimizer_refuses_a_final_condition_with_the_reason():
+    crit = tsopt.WeightedSum([tsopt.SquaredStateIntegral("x"), tsopt.SquaredStateIntegral("v")])
+    osc = Oscillator()
+    problem = tsopt.DesignProblem(osc, tsopt.UntilEvent(crit, tsopt.ZeroCrossing("x", count=2)),
+                                  tsopt.DesignSpace(osc, ["structural"]), SOLVER)
+    from tsopt.multicriteria import Lexicographic
+
+    with pytest.raises(ValueError, match="does not take a final condition"):
+        Lexicographic().minimize(problem)

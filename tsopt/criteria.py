@@ -150,6 +150,12 @@ class AbstractMultiCriterion(AbstractCriterion):
                     f"{type(self).__name__}: criteria[{i}] is {type(c).__name__}, computed from a sampled trajectory, "
                     "which cannot share the members' one solve; use its smooth criterion.surrogate()"
                 )
+            if getattr(c, "condition", None) is not None and hasattr(c, "criterion"):  # an UntilEvent (eq. 3)
+                raise ValueError(
+                    f"{type(self).__name__}: criteria[{i}] ends at a final condition, which the members' one solve "
+                    "cannot honour per member; give the final condition to the whole criterion "
+                    "(system.final_condition, or tsopt.UntilEvent around the multi-criterion)"
+                )
         self.members = nn.ModuleList(criteria)
         self.n_integrands = sum(c.n_integrands for c in criteria)
 

@@ -137,6 +137,9 @@ def hessian_vector_product(
     if method == "fd":
         return _fd(system, criterion, space, U, V, solver, fd_step)
     if method == "reverse":
+        if isinstance(criterion, UntilEvent):
+            raise ValueError("hessian method 'reverse' under a final condition (eq. 3) would drop the event time's "
+                             "second-order terms (its correction is first order in t_end); use method='fd'")
         return _reverse(system, criterion, space, U, V, solver)
     return _second_order(system, criterion, space, U, V, solver)
 

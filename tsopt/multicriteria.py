@@ -39,7 +39,7 @@ import torch
 from tsopt.constraints import ConstraintSet
 from tsopt.criteria import AbstractCriterion, AbstractMultiCriterion
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.integrate import Solver, simulate
+from tsopt.integrate import Solver, UntilEvent, simulate
 from tsopt.optim import CMAES, SLSQP, AbstractOptimizer, DesignProblem, OptimizationResult, TrustConstr, register_optimizer
 from tsopt.optim.problem import merge_params
 from tsopt.sensitivity import full_params
@@ -49,6 +49,12 @@ log = logging.getLogger("tsopt")
 
 def _multi(problem: DesignProblem, who: str) -> AbstractMultiCriterion:
     crit = problem.criterion
+    if isinstance(crit, UntilEvent) and isinstance(crit.criterion, AbstractMultiCriterion) and who in _STAGED:
+        raise ValueError(f"{who} does not take a final condition (system.final_condition) yet: its stages bound "
+                         "each criterion alone, and the bounds would be integrated to the horizon; use a "
+                         "scalarization (system.criterion.scalarization=...) with the final condition instead")
+    if isinstance(crit, UntilEvent) and isinstance(crit.criterion, AbstractMultiCriterion):
+        return crit.criterion
     if not isinstance(crit, AbstractMultiCriterion):
         raise ValueError(
             f"{who} needs a problem whose criterion is a vector of criteria (tsopt.WeightedSum, tsopt.MinMax, "
@@ -58,12 +64,22 @@ def _multi(problem: DesignProblem, who: str) -> AbstractMultiCriterion:
     return crit
 
 
-def criteria_vector(system: AbstractSystem, criterion: AbstractMultiCriterion, params: Mapping[str, torch.Tensor],
-                    solver: Solver | None = None) -> np.ndarray:
+#: the drivers that bound criteria one by one (no final condition yet)
+_STAGED = ("epsilon_constraint", "optimizer=lexicographic")
+
+
+def criteria_vector(system: AbstractSystem, criterion: AbstractMultiCriterion | UntilEvent,
+                    params: Mapping[str, torch.Tensor], solver: Solver | None = None) -> np.ndarray:
     """``psi_1..psi_n`` of a batch of designs ``{name: (B,)}`` in ONE solve: ``(B, n)``, NaN where
-    a design failed. Not counted in any problem."""
+    a design failed; under a final condition (a multi-criterion in :class:`UntilEvent`) at each
+    design's own event. Not counted in any problem."""
     tr = simulate(system, criterion, params, solver=solver)
-    v = criterion.vector(float(system.t_end), tr.x[-1], tr.integrals[-1], tr.params).detach().cpu().numpy()
+    if isinstance(criterion, UntilEvent):
+        criterion = criterion.criterion
+        t_end, x_end = tr.t_end, tr.x_end
+    else:
+        t_end, x_end = float(system.t_end), tr.x[-1]
+    v = criterion.vector(t_end, x_end, tr.integrals[-1], tr.params).detach().cpu().numpy()
     v = np.array(v, dtype=np.float64).reshape(tr.batch, criterion.n_criteria)
     v[tr.failed.cpu().numpy()] = np.nan
     return v
@@ -73,17 +89,17 @@ def criteria_at(problem: DesignProblem, U, solver: Solver | None = None) -> np.n
     """``psi_1..psi_n`` ``(B, n)`` of scaled designs ``U`` ``(B, h)`` of a problem with a
     multi-criterion, in one solve with ``solver`` (default the problem's); NaN where failed.
     Not counted in the problem's simulations."""
-    crit = _multi(problem, "criteria_at")
+    _multi(problem, "criteria_at")
     U = np.atleast_2d(np.asarray(U, dtype=np.float64))
-    return criteria_vector(problem.system, crit, full_params(problem.space, U), solver or problem.solver)
+    return criteria_vector(problem.system, problem.criterion, full_params(problem.space, U), solver or problem.solver)
 
 
 def criteria_at_many(problems: Sequence[DesignProblem], xs: Sequence, solver: Solver) -> list[list[float] | None]:
     """``[psi_1..psi_n]`` of one scaled design per problem (sharing system and criterion), all in
     one batched solve with ``solver``; ``None`` for a failed design. Not counted."""
-    crit = _multi(problems[0], "criteria_at_many")
+    _multi(problems[0], "criteria_at_many")
     merged, _ = merge_params(problems, [np.asarray(x, dtype=np.float64)[None] for x in xs])
-    v = criteria_vector(problems[0].system, crit, merged, solver)
+    v = criteria_vector(problems[0].system, problems[0].criterion, merged, solver)
     return [row.tolist() if np.isfinite(row).all() else None for row in v]
 
 

@@ -370,9 +370,10 @@ def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> di
     for r, a, b in zip(results, psi_opt, psi_start):
         r.psi_tight, r.psi_initial_tight = a, b
     runs = [r.to_dict() for r in results]
-    if isinstance(criterion, AbstractMultiCriterion):  # psi_1..psi_n of every optimum, one tight solve
+    multi = criterion.criterion if isinstance(criterion, UntilEvent) else criterion
+    if isinstance(multi, AbstractMultiCriterion):  # psi_1..psi_n of every optimum, one tight solve
         for r, v in zip(runs, criteria_at_many(problems, [np.asarray(r["x"]) for r in runs], tight)):
-            r["psi_components"] = {"criteria": criterion.names(), "values": v}
+            r["psi_components"] = {"criteria": multi.names(), "values": v}
     if hasattr(system, "physical_values"):  # a system whose design variables are normalized
         for r in runs:
             r["params_physical"] = system.physical_values(r["params"])

@@ -31,13 +31,15 @@ time reaches the horizon, with a kink in the gradient there).
 
 Like right-hand sides and criteria, ``H`` must be complex-analytic (the complex step). Under a
 final condition the right-hand side receives ``t`` as a ``(B,)`` array (each member's own time):
-a model whose right-hand side uses the time must broadcast it per member (the tether does, for its
-reference orbit; ``tests/test_events.py`` runs it until the payload reaches a depth).
+a model whose right-hand side, or a criterion whose integrand, uses the time must broadcast it per
+member (the tether does, for its reference orbit; ``tests/test_events.py`` runs it until the payload
+reaches a depth). A fixed step (``options={"step_size": h}``) stays a step of at most ``h`` seconds.
 """
 
 from __future__ import annotations
 
 import abc
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -312,6 +314,16 @@ class _Rescaled(AbstractSystem):
         return self.inner.valid(x, p)
 
 
+def _rescaled_solver(solver: Solver, T: torch.Tensor) -> Solver:
+    """The solver of the rescaled solve: a fixed step (torchdiffeq's ``step_size``, in s) becomes
+    ``step_size / max T`` in ``s = t / T``, so that no member's physical step exceeds it."""
+    opts = dict(solver.options or {})
+    if "step_size" not in opts:
+        return solver
+    opts["step_size"] = float(opts["step_size"]) / float(T.max())
+    return dataclasses.replace(solver, options=opts)
+
+
 class _RescaledCriterion(AbstractCriterion):
     """The inner criterion in rescaled time: ``dq/ds = T F(T s, x, f, p)``, psi at ``t = T``."""
 
@@ -326,7 +338,13 @@ class _RescaledCriterion(AbstractCriterion):
     def integrand(self, t, x, xdot, p):
         T = p[_T]
         Tc = _column(T)
-        return Tc * self.inner.integrand(T * t, x, xdot / Tc, p)
+        F = self.inner.integrand(T * t, x, xdot / Tc, p)
+        if tuple(F.shape) != tuple(x.shape[:-1]) + (self.n_integrands,):
+            raise ValueError(
+                f"{type(self.inner).__name__}.integrand returned shape {tuple(F.shape)} for states {tuple(x.shape)}: "
+                "under a final condition t is one time per member, shape (B,) as for right-hand sides; "
+                "an integrand that uses t must broadcast it per member (e.g. t[..., None] * x[..., 0:1])")
+        return Tc * F
 
     def forward(self, t_end, x_end, integrals, p):
         return self.inner(t_end * p[_T], x_end, integrals, p)
@@ -544,7 +562,8 @@ def simulate_until(system: AbstractSystem, criterion: AbstractCriterion, conditi
                     torch.full((B,), horizon, dtype=torch.float64, device=ref.device))
     overrides = dict(params or {})
     overrides[_T] = T
-    tr = simulate(_Rescaled(system), _RescaledCriterion(criterion), overrides, solver=solver, sensitivity=method, wrt=wrt)
+    tr = simulate(_Rescaled(system), _RescaledCriterion(criterion), overrides, solver=_rescaled_solver(solver, T),
+                  sensitivity=method, wrt=wrt)
 
     # the flow at each member's end, for the Newton step and the time derivatives
     p_real = p0
