@@ -113,6 +113,7 @@ class AbstractOptimizer(abc.ABC):
             n_gradients=problem.n_gradients, wall_s=time.perf_counter() - t0, stop_reason=stop,
             feasible=_feasible(x, float(psi), problem), history=history, n_failed=problem.n_failed,
             failure_reasons=dict(problem.failure_reasons), seed=seed, max_violation=problem.constraints.violation(x),
+            n_hessp=problem.n_hessp,
         )
 
 
@@ -157,13 +158,43 @@ class _ScipyGradient(AbstractOptimizer):
             state["x"] = x0 = np.asarray(state["x"], dtype=float)
         return x0, state, time.perf_counter() - state["elapsed"]
 
+    def _over_budget(self, problem) -> bool:
+        """Would one more value+gradient evaluation exceed the budget?"""
+        return problem.n_gradients >= self.maxfun
+
+    def _budget_reason(self) -> str:
+        return f"budget reached (maxiter={self.maxiter}, maxfun={self.maxfun})"
+
+    def _entry(self, problem, iteration: int, best: float, elapsed: float) -> dict:
+        """One history entry (history.csv, trackers)."""
+        return {"iteration": iteration, "n_simulations": problem.n_simulations, "psi_best": _finite(best),
+                "elapsed_s": elapsed}
+
+    def _log(self, problem, state: dict) -> None:
+        log.info(
+            "[%s %s] iter %3d  sims %4d  best psi %.10g  (%.1f s)", problem.name, self.name,
+            state["it"], problem.n_simulations, state["best"], state["elapsed"],
+        )
+
+    def _run(self, problem, fun, callback, x0, remaining: int, state: dict, first: dict) -> str:
+        """scipy's ``minimize`` from ``x0``; returns its stop message."""
+        res = minimize(
+            fun, x0, jac=True, method=self.method, bounds=self._bounds(problem),
+            callback=callback, options=self._options(remaining), **self._constraints(problem),
+        )
+        return str(res.message) + _stalled(problem, x0, first.get("g0"), state["psi0"])
+
+    def _stop(self, problem, stop: str) -> str:
+        """The record's stop reason from scipy's message (or the budget's)."""
+        return stop
+
     def minimize(self, problem, x0=None, checkpoint=None, resume: dict | None = None):
         x0, state, t0 = self._begin(problem, x0, resume)
         history: list[dict] = state["history"]
         first: dict = {}  # the gradient at the start (not part of the checkpoint)
 
         def fun(u):
-            if problem.n_gradients >= self.maxfun:
+            if self._over_budget(problem):
                 raise _Budget()
             psi, g = problem.value_and_grad(u)
             first.setdefault("g0", np.asarray(g, dtype=float))
@@ -173,23 +204,16 @@ class _ScipyGradient(AbstractOptimizer):
             state["last"] = (psi, np.array(u, dtype=float))
             if state["psi0"] is None:
                 state["psi0"] = psi
-                entry = {"iteration": 0, "n_simulations": problem.n_simulations, "psi_best": _finite(state["best"]),
-                         "elapsed_s": 0.0}
-                history.append(entry)
-                problem.notify(self.name, entry)
+                history.append(self._entry(problem, 0, state["best"], 0.0))
+                problem.notify(self.name, history[-1])
             return psi, g
 
         def callback(*args):
             state["it"] += 1
             state["elapsed"] = time.perf_counter() - t0
-            entry = {"iteration": state["it"], "n_simulations": problem.n_simulations, "psi_best": _finite(state["best"]),
-                     "elapsed_s": round(state["elapsed"], 3)}
-            history.append(entry)
-            problem.notify(self.name, entry)
-            log.info(
-                "[%s %s] iter %3d  sims %4d  best psi %.10g  (%.1f s)", problem.name, self.name,
-                state["it"], problem.n_simulations, state["best"], state["elapsed"],
-            )
+            history.append(self._entry(problem, state["it"], state["best"], round(state["elapsed"], 3)))
+            problem.notify(self.name, history[-1])
+            self._log(problem, state)
             if checkpoint is not None:
                 checkpoint({**{k: v for k, v in state.items() if k != "last"}, "x": state["x"].tolist(),
                             "counters": problem.counters()})
@@ -198,18 +222,13 @@ class _ScipyGradient(AbstractOptimizer):
         try:
             if remaining <= 0:
                 raise _Budget()
-            res = minimize(
-                fun, x0, jac=True, method=self.method, bounds=self._bounds(problem),
-                callback=callback, options=self._options(remaining), **self._constraints(problem),
-            )
-            stop = str(res.message) + _stalled(problem, x0, first.get("g0"), state["psi0"])
+            stop = self._run(problem, fun, callback, x0, remaining, state, first)
         except _Budget:
-            stop = f"budget reached (maxiter={self.maxiter}, maxfun={self.maxfun})"
+            stop = self._budget_reason()
         if not math.isfinite(state["best"]) and "last" in state:  # no iterate was feasible: report the last
             state["best"], state["x"] = state["last"][0], state["last"][1]
         state.pop("last", None)
-        rec = self._record(problem, state["x"], state["best"], state["psi0"], t0, stop, history)
-        return rec
+        return self._record(problem, state["x"], state["best"], state["psi0"], t0, self._stop(problem, stop), history)
 
 
 def _stalled(problem: DesignProblem, x0: np.ndarray, g, psi0) -> str:
@@ -470,33 +489,29 @@ class TrustNewton(_ScipyGradient):
         ms = self.max_simulations
         return (gradient and problem.n_gradients >= self.maxfun) or (ms is not None and problem.n_simulations + more > ms)
 
-    def minimize(self, problem, x0=None, checkpoint=None, resume: dict | None = None):
-        x0, state, t0 = self._begin(problem, x0, resume)
-        history: list[dict] = state["history"]
+    def _over_budget(self, problem) -> bool:
+        vg_cost = 1 + 2 * problem.dim if problem.sensitivity == "fd" else 1  # simulations per value+gradient
+        return self._spent(problem, vg_cost, True)
+
+    def _budget_reason(self) -> str:
+        return f"budget reached (maxiter={self.maxiter}, maxfun={self.maxfun}, max_simulations={self.max_simulations})"
+
+    def _entry(self, problem, iteration, best, elapsed):
+        return {**super()._entry(problem, iteration, best, elapsed), "n_hessp": problem.n_hessp}
+
+    def _log(self, problem, state):
+        log.info("[%s newton] iter %3d  sims %4d  hessp %4d  best psi %.10g  (%.1f s)", problem.name,
+                 state["it"], problem.n_simulations, problem.n_hessp, state["best"], state["elapsed"])
+
+    def _stop(self, problem, stop):
+        return stop + f"; {problem.n_gradients} value+gradient evaluations, {problem.n_hessp} Hessian-vector products"
+
+    def _run(self, problem, fun, callback, x0, remaining, state, first):
         h = problem.dim
         cache: dict = {"x": None, "H": None}
         method = self.hessian if self.hessian != "auto" else resolve_hessian(
             problem.system, problem.gradient_criterion, problem.space, problem.solver)
-        # simulations per value+gradient evaluation, and per Hessian-vector product
-        vg_cost = 1 + 2 * h if problem.sensitivity == "fd" else 1
-        hv_cost = 3 if method == "fd" else 1
-
-        def entry(it):
-            return {"iteration": it, "n_simulations": problem.n_simulations, "psi_best": _finite(state["best"]),
-                    "elapsed_s": round(time.perf_counter() - t0, 3) if it else 0.0, "n_hessp": problem.n_hessp}
-
-        def fun(u):
-            if self._spent(problem, vg_cost, True):
-                raise _Budget()
-            psi, g = problem.value_and_grad(u)
-            if psi < state["best"] and problem.constraints.violation(u) <= VIOLATION_TOL:
-                state["best"], state["x"] = psi, np.array(u, dtype=float)
-            state["last"] = (psi, np.array(u, dtype=float))
-            if state["psi0"] is None:
-                state["psi0"] = psi
-                history.append(entry(0))
-                problem.notify(self.name, history[-1])
-            return psi, g
+        hv_cost = 3 if method == "fd" else 1  # simulations per Hessian-vector product
 
         def hessp(u, v):
             u, v = np.asarray(u, dtype=float), np.ravel(v)
@@ -511,18 +526,6 @@ class TrustNewton(_ScipyGradient):
                 cache["x"], cache["H"] = u.copy(), 0.5 * (H + H.T)
             return cache["H"] @ v
 
-        def callback(*args):
-            state["it"] += 1
-            state["elapsed"] = time.perf_counter() - t0
-            history.append(entry(state["it"]))
-            problem.notify(self.name, history[-1])
-            log.info("[%s newton] iter %3d  sims %4d  hessp %4d  best psi %.10g  (%.1f s)", problem.name,
-                     state["it"], problem.n_simulations, problem.n_hessp, state["best"], state["elapsed"])
-            if checkpoint is not None:
-                checkpoint({**{k: v for k, v in state.items() if k != "last"}, "x": state["x"].tolist(),
-                            "counters": problem.counters()})
-
-        remaining = self.maxiter - state["it"]
         extra = {}
         cs = problem.constraints
         if len(cs):  # as TrustConstr, without its BFGS for the objective (whose products are exact here)
@@ -534,27 +537,15 @@ class TrustNewton(_ScipyGradient):
         # L-BFGS-B's). A small barrier from the start and gtol 1e-10 reach it to 2e-6 (psi 2e-7 above).
         options = {"maxiter": remaining, "gtol": self.gtol, "xtol": self.xtol, "initial_barrier_parameter": 1e-8,
                    "initial_barrier_tolerance": 1e-8}
-        try:
-            if remaining <= 0:
-                raise _Budget()
-            inner = np.clip(x0, INTERIOR, 1.0 - INTERIOR)
-            if state["psi0"] is None and not np.array_equal(inner, x0):
-                fun(x0)  # psi of the start itself, then the interior point starts inside the box
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message="delta_grad == 0.0", category=UserWarning)
-                res = minimize(fun, inner, jac=True, hessp=hessp, method=self.method,
-                               bounds=Bounds(np.zeros(h), np.ones(h), keep_feasible=True), callback=callback,
-                               options=options, **extra)
-            stop = str(res.message)
-        except _Budget:
-            stop = f"budget reached (maxiter={self.maxiter}, maxfun={self.maxfun}, max_simulations={self.max_simulations})"
-        if not math.isfinite(state["best"]) and "last" in state:  # no iterate was feasible: report the last
-            state["best"], state["x"] = state["last"][0], state["last"][1]
-        state.pop("last", None)
-        stop += f"; {problem.n_gradients} value+gradient evaluations, {problem.n_hessp} Hessian-vector products"
-        rec = self._record(problem, state["x"], state["best"], state["psi0"], t0, stop, history)
-        rec.n_hessp = problem.n_hessp
-        return rec
+        inner = np.clip(x0, INTERIOR, 1.0 - INTERIOR)
+        if state["psi0"] is None and not np.array_equal(inner, x0):
+            fun(x0)  # psi of the start itself, then the interior point starts inside the box
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="delta_grad == 0.0", category=UserWarning)
+            res = minimize(fun, inner, jac=True, hessp=hessp, method=self.method,
+                           bounds=Bounds(np.zeros(h), np.ones(h), keep_feasible=True), callback=callback,
+                           options=options, **extra)
+        return str(res.message)
 
 
 class CMAES(AbstractOptimizer):
