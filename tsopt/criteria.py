@@ -239,10 +239,6 @@ class WeightedSum(AbstractMultiCriterion):
     def scalarize(self, psi):
         return sum(w * psi[..., i] for i, w in enumerate(self.weights))
 
-    def forward(self, t_end, x_end, integrals, p):
-        parts = self.components(t_end, x_end, integrals, p)
-        return sum(w * psi for w, psi in zip(self.weights, parts))
-
 
 def _active(f: torch.Tensor) -> torch.Tensor:
     """``max_i f_i`` ``(B,)`` of ``f`` ``(B, n)``, taken as the active term itself (the largest real

@@ -36,9 +36,6 @@ Measured accuracy and cost: ``experiments/benchmarks/README.md``, section 6.
 
 from __future__ import annotations
 
-import hashlib
-import importlib.util
-import sys
 import threading
 from dataclasses import dataclass
 
@@ -320,15 +317,7 @@ def _kernel(traced):
                 "ext = numba.njit(cache=True)(ext)\nvalid = numba.njit(cache=True)(valid)\n\n"
                 f"{_compiled._template()}\n{_SOFWD}"
             )
-            name = "tsopt_hessian_" + hashlib.sha1(source.encode()).hexdigest()[:16]
-            path = _compiled._writable(_compiled.cache_dir()) / f"{name}.py"
-            if not path.exists() or path.read_text() != source:
-                _compiled._write_atomic(path, source)
-            spec = importlib.util.spec_from_file_location(name, path)
-            module = importlib.util.module_from_spec(spec)
-            sys.modules[name] = module  # numba's cache looks the module up by name
-            spec.loader.exec_module(module)
-            _KERNELS[traced.digest] = module.solve_batch
+            _KERNELS[traced.digest] = _compiled.import_generated(source, "tsopt_hessian_").solve_batch
         return _KERNELS[traced.digest]
 
 

@@ -137,21 +137,28 @@ def _solve_symbolic(solve_batch, Y0, P, *rest):
     return solve_batch(Y0, _tangent_rows(P), *rest)
 
 
+def import_generated(source: str, prefix: str):
+    """Import generated kernel ``source`` as the module ``prefix`` + its digest, written to the
+    kernel cache first where it is not there yet (numba's disk cache finds its machine code by
+    that module name, so a later process compiles nothing). Callers hold their own lock."""
+    name = prefix + hashlib.sha1(source.encode()).hexdigest()[:16]
+    path = _writable(cache_dir()) / f"{name}.py"
+    if not path.exists() or path.read_text() != source:
+        _write_atomic(path, source)
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # numba's cache looks the module up by name
+    spec.loader.exec_module(module)
+    return module
+
+
 def _load(traced: TracedModel, mode: str):
     """``(module, solve_batch)`` of ``traced`` in ``mode`` ("values", "complex", "symbolic"):
     the generated module written to the kernel cache and imported, once per process."""
     key = (traced.digest, mode)
     with _LOCK:
         if key not in _CACHE:
-            source = _module_source(traced, mode)
-            name = "tsopt_kernel_" + hashlib.sha1(source.encode()).hexdigest()[:16]
-            path = _writable(cache_dir()) / f"{name}.py"
-            if not path.exists() or path.read_text() != source:
-                _write_atomic(path, source)
-            spec = importlib.util.spec_from_file_location(name, path)
-            module = importlib.util.module_from_spec(spec)
-            sys.modules[name] = module  # numba's cache looks the module up by name
-            spec.loader.exec_module(module)
+            module = import_generated(_module_source(traced, mode), "tsopt_kernel_")
             solve = module.solve_batch
             if mode == "symbolic":  # jvp reads real parameter rows and their tangents
                 solve = functools.partial(_solve_symbolic, module.solve_batch)

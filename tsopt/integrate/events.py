@@ -61,6 +61,8 @@ _T = "__t_event"
 #: Points per step at which ``H`` is watched (sign changes between them are roots).
 _WATCH = 4
 DIRECTIONS = {"both": 0, "rising": 1, "falling": -1}
+#: how ``describe`` names a direction
+_WAY = {0: "", 1: "rising ", -1: "falling "}
 IF_MISSING = ("fail", "horizon")
 #: Names an expression may use besides ``t``, the states and the parameters (complex-analytic).
 _FUNCTIONS: dict[str, object] = {
@@ -110,7 +112,7 @@ class AbstractFinalCondition(abc.ABC):
         """``H`` as a formula, for reports."""
 
     def describe(self) -> str:
-        way = {0: "", 1: "rising ", -1: "falling "}[self.direction]
+        way = _WAY[self.direction]
         return f"{_ordinal(self.count)} {way}root of {self.expression()}"
 
     def __repr__(self) -> str:
@@ -148,7 +150,7 @@ class ZeroCrossing(_StateCondition):
         return self.state
 
     def describe(self) -> str:
-        way = {0: "", 1: "rising ", -1: "falling "}[self.direction]
+        way = _WAY[self.direction]
         return f"{_ordinal(self.count)} {way}zero crossing of {self.state}"
 
 
@@ -175,7 +177,7 @@ class StateThreshold(_StateCondition):
         return f"{self.state} - {self.value:g}"
 
     def describe(self) -> str:
-        way = {0: "", 1: "rising ", -1: "falling "}[self.direction]
+        way = _WAY[self.direction]
         return f"{_ordinal(self.count)} {way}crossing of {self.state} = {self.value:g}"
 
 
