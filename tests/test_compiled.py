@@ -89,6 +89,16 @@ def test_compiled_dop853_equals_scipy_dop853(pendulum, sensitivity):
     # solves only to the tolerance (5e-7 relative in psi here); each compiled member is a
     # solo solve and agrees with solo scipy solves to rounding
     torch.testing.assert_close(a.psi, b.psi, rtol=1e-5, atol=0)
+    if sensitivity:
+        # control_tangents=False: the error norm controls the values only, the tangents ride on
+        # the values' steps, so state and psi are the values solve's (to rounding: parameters
+        # prepared in complex arithmetic differ in the last bit)
+        free = simulate(pendulum, THETA, _designs(), t_eval=t, solver=Solver(backend="numba", control_tangents=False),
+                        sensitivity=sensitivity, wrt=wrt)
+        values = simulate(pendulum, THETA, _designs(), t_eval=t, solver=NUMBA)
+        assert free.nfev == values.nfev < a.nfev  # the same steps, fewer than with the tangents controlled
+        torch.testing.assert_close(free.x, values.x, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(free.psi, values.psi, rtol=1e-13, atol=0)
     for i in range(5):
         solo = simulate(pendulum, THETA, {k: v[i] for k, v in _designs().items()}, t_eval=t, solver=SCIPY,
                         sensitivity=sensitivity, wrt=wrt)
@@ -97,6 +107,8 @@ def test_compiled_dop853_equals_scipy_dop853(pendulum, sensitivity):
         if sensitivity:
             for k in wrt:
                 torch.testing.assert_close(a.dpsi[k][i], solo.dpsi[k][0], rtol=1e-10, atol=1e-13)
+                # the values-only error control: other steps, agreement to the tolerance
+                torch.testing.assert_close(free.dpsi[k][i], solo.dpsi[k][0], rtol=2e-7, atol=1e-13)
 
 
 def test_batch_members_equal_their_solo_solves_with_failing_members(pendulum):
@@ -346,7 +358,7 @@ def test_symbolic_forward_sensitivities_equal_the_complex_step(name, monkeypatch
         s = np.concatenate([a.x[-1, 0].numpy() * (1 + 1e-3 * rng.normal(size=n)), rng.normal(size=m - n)])
         ref, out = np.empty(m), np.empty(m)
         fwd(0.5, s, P, ref)
-        jvp(0.5, s, compiled._tangent_rows(P[None])[0], out)
+        jvp(0.5, s, compiled.tangent_rows(P[None])[0], out)
         if name != "tss":  # the tether's phase is an arctan
             assert (out[: n + nf] == ref[: n + nf]).all()
         # (atol: the complex path's real parts carry -eps^2 Im a Im b, ~1e-40, where a value is 0)
@@ -363,3 +375,104 @@ def test_forward_sensitivities_run_the_generated_jvp_by_default(pendulum):
     assert compiled._mode(traced, True) == "symbolic"
     assert "tangents=symbolic" in compiled._module_source(traced, "symbolic").splitlines()[0]
     assert compiled._module_source(traced, "values").splitlines()[0].endswith("forward=False")
+
+
+@pytest.mark.parametrize("groups", [2, 3])
+def test_directions_in_groups_equal_one_solve_bit_for_bit(pendulum, monkeypatch, groups):
+    """The error norm controls the values only, so the tangent directions can be split over
+    threads (a last group padded with a zero direction): the same values and tangents, bit for
+    bit, failing members included."""
+    from tsopt.integrate import compiled
+
+    design = {"c": torch.tensor([20.0, float("nan")], **F64), "d": torch.tensor([1.0, 1.0], **F64)}
+    wrt = ["c", "d", "k"]
+    solver = Solver(backend="numba", control_tangents=False)
+    one = simulate(pendulum, THETA, design, solver=solver, sensitivity="forward", wrt=wrt)
+    monkeypatch.setattr(compiled, "direction_groups", lambda B, h, threads=None: groups)
+    split = simulate(pendulum, THETA, design, solver=solver, sensitivity="forward", wrt=wrt)
+    assert torch.equal(split.x[:, 0], one.x[:, 0]) and split.psi[0].item() == one.psi[0].item()
+    for k in wrt:
+        assert split.dpsi[k][0].item() == one.dpsi[k][0].item()
+        assert torch.equal(split.dx[k][:, 0], one.dx[k][:, 0])
+    assert split.reasons == one.reasons and split.failed.tolist() == [False, True]
+
+
+def test_direction_groups_fill_idle_threads_only():
+    from tsopt.integrate.compiled import direction_groups
+
+    assert direction_groups(1, 2, threads=2) == 2  # one L-BFGS-B design on 2 cores
+    assert direction_groups(1, 5, threads=2) == 2
+    assert direction_groups(1, 5, threads=8) == 5
+    assert direction_groups(2, 3, threads=2) == 1  # the batch fills the threads
+    assert direction_groups(1, 1, threads=4) == 1
+
+
+STIFF = [Solver(backend="numba", method=m, rtol=1e-8, atol=1e-10) for m in ("Radau", "BDF")]
+
+
+@pytest.mark.parametrize("solver", STIFF, ids=lambda s: s.method)
+def test_implicit_methods_on_the_compiled_rhs_agree_with_scipy(pendulum, solver):
+    """scipy's Radau / BDF on the compiled right-hand side and the exact sparse Jacobian: the same
+    method as on the numpy right-hand side (scipy's own finite-difference Jacobian), so the two
+    agree to the tolerance, members solved alone, and the forward sensitivities agree with
+    DOP853's to the tolerance."""
+    t = torch.linspace(0.0, 20.0, 41, **F64)
+    design = {k: v[:3] for k, v in _designs().items()}
+    a = simulate(pendulum, THETA, design, t_eval=t, solver=solver, sensitivity="forward", wrt=["c", "d", "k"])
+    ref = simulate(pendulum, THETA, design, t_eval=t, solver=Solver(rtol=1e-12, atol=1e-14), sensitivity="forward",
+                   wrt=["c", "d", "k"])
+    assert not a.failed.any()
+    tol = 3e-6 if solver.method == "Radau" else 3e-5  # BDF (order <= 5, variable order) is the less accurate
+    torch.testing.assert_close(a.psi, ref.psi, rtol=tol, atol=0)
+    for k in ("c", "d", "k"):
+        torch.testing.assert_close(a.dpsi[k], ref.dpsi[k], rtol=30 * tol, atol=1e-9)
+    for i in range(3):
+        on_numpy = simulate(pendulum, THETA, {k: v[i] for k, v in design.items()}, t_eval=t,
+                            solver=Solver(backend="scipy", method=solver.method, rtol=1e-8, atol=1e-10))
+        torch.testing.assert_close(a.x[:, i], on_numpy.x[:, 0], rtol=0, atol=10 * tol)
+        solo = simulate(pendulum, THETA, {k: v[i] for k, v in design.items()}, t_eval=t, solver=solver,
+                        sensitivity="forward", wrt=["c", "d", "k"])
+        assert solo.psi.item() == a.psi[i].item()  # each member alone
+
+
+def test_the_implicit_path_jacobian_is_exact_and_sparse():
+    """The colored forward-mode Jacobian equals the dense one entry for entry, with fewer
+    directions than states (27 for 48 at n = 3: the two rigid bodies are dense blocks)."""
+    from tsopt.integrate.backends import _trace_cached
+    from tsopt.integrate.stiff import model
+    from tsopt.systems.tss import TetheredSatelliteSystem
+    from tsopt.systems.tss.criteria import TSSEnergyCriterion
+
+    system = TetheredSatelliteSystem(n=3, t_end=5.0)
+    crit = TSSEnergyCriterion()
+    crit.bind(system)
+    with torch.no_grad():
+        p = system.prepare(system.values())
+        traced = _trace_cached(system, crit, p)
+        prow = traced.pack(p, 1)[0].numpy()
+        y0 = torch.cat([system.initial_state(p).reshape(-1), torch.zeros(traced.nf, **F64)]).numpy()
+    m = model(traced)
+    m.prepare(0.0, y0, prow)
+    y = y0 * 1.01
+    dense = m.dense_jacobian(1.0, y, prow)
+    np.testing.assert_array_equal(m.jacobian(1.0, y, prow).toarray(), dense)
+    assert m.directions.shape[0] < traced.n and len(m.rows) < 0.5 * traced.n**2  # colored, sparse
+    # against central differences of the compiled rhs itself
+    eps = 1e-6
+    fd = np.empty_like(dense)
+    for j in range(traced.n):
+        e = np.zeros_like(y)
+        e[j] = eps * max(1.0, abs(y[j]))
+        a, b = np.empty_like(y), np.empty_like(y)
+        m.module.ext(1.0, y + e, prow, a)
+        m.module.ext(1.0, y - e, prow, b)
+        fd[:, j] = (a - b) / (2 * e[j])
+    fd[:, traced.n:] = 0.0
+    np.testing.assert_allclose(dense, fd, rtol=1e-5, atol=1e-6 * np.abs(dense).max())
+
+
+def test_implicit_path_reports_a_non_finite_member():
+    system = ElasticPendulum(t_end=5.0)
+    tr = simulate(system, THETA, {"c": torch.tensor([20.0, float("nan")], **F64)}, solver=STIFF[0])
+    assert tr.failed.tolist() == [False, True]
+    assert "non-finite" in tr.reasons[1]

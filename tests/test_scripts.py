@@ -148,9 +148,14 @@ def test_tss_engine_tiny(capsys):
         assert err < 1e-5, (backend, err)
     assert set(single["dpsi"]) == {"k1", "k2"} and all(np.isfinite(v) for v in single["dpsi"].values())
     assert [r["n"] for r in rec["scaling"]] == [3] and rec["scaling"][0]["nfev"] > 0
-    assert [r["method"] for r in rec["implicit"]] == ["DOP853", "LSODA", "BDF", "Radau"]
+    assert [r["method"] for r in rec["implicit"]] == ["DOP853", "LSODA", "BDF", "Radau", "DOP853 (compiled rhs)",
+                                                      "BDF (compiled rhs)", "Radau (compiled rhs)"]
     assert all(r["success"] for r in rec["implicit"])
-    assert "value + gradient (k1, k2)" in out and "Jacobian sparsity" in out
+    for r in rec["implicit"][4:]:  # the implicit methods on the compiled rhs integrate the same model
+        assert r["depth_err_m"] < 1e-5, r
+    assert rec["scaling"][0]["stiff"]["method"] == "Radau" and rec["scaling"][0]["stiff"]["nfev"] > 0
+    assert set(single["value+gradient"]) == {"False", "True"}
+    assert "value + gradient (k1, k2)" in out and "Jacobian sparsity" in out and "one thread per direction" in out
 
 
 def test_tss_longitudinal_scan_tiny(tmp_path):

@@ -12,11 +12,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments/benchmarks/tss_gradients.py"
-METHODS = ("forward", "forward-complex", "fd", "adjoint", "backprop")
+METHODS = ("forward", "forward-free", "forward-complex", "fd", "adjoint", "backprop")
 #: n = 3 beads over 10 s at rtol 1e-10: the exact methods agree with the yardsticks to 1e-9..3e-7
 #: (measured: forward 7e-8, adjoint 7e-8, backprop 2.3e-7 against the fd reference); the library's
 #: fd (fd_step 1e-6 scaled, 1.05e-5 in k1) to 1.5e-6. A wrong gradient is off by far more.
-TOL = {"forward": 1e-6, "forward-complex": 1e-6, "adjoint": 1e-6, "backprop": 1e-6, "fd": 1e-5}
+TOL = {"forward": 1e-6, "forward-free": 1e-6, "forward-complex": 1e-6, "adjoint": 1e-6, "backprop": 1e-6, "fd": 1e-5}
 
 
 def load():
@@ -41,7 +41,7 @@ def test_tss_gradients_tiny(tmp_path):
     data, out = run_script(tmp_path, ["--n", "3", "--horizons", "10", "--short", "1", "2", "--adjoint-study", "0.5",
                                       "--repeats", "1"])
     rows = {(r["method"], r["backend"]): r for r in data["rows"]}
-    expected = [("values", "compiled"), ("values", "torchdiffeq"), ("forward", "compiled"),
+    expected = [("values", "compiled"), ("values", "torchdiffeq"), ("forward", "compiled"), ("forward-free", "compiled"),
                 ("forward-complex", "compiled"), ("fd", "compiled"), ("adjoint", "torchdiffeq"), ("backprop", "torchdiffeq")]
     assert list(rows) == expected and len(data["rows"]) == len(expected)
     for key, r in rows.items():

@@ -380,7 +380,7 @@ def _second_order(system, criterion, space, U, V, solver) -> HessianVectorProduc
         out, status, nfev, _ = _kernel(traced)(
             np.ascontiguousarray(s0.numpy()), rows, np.ascontiguousarray(pv.numpy()),
             np.ascontiguousarray(t.numpy()), float(solver.rtol), float(solver.atol), int(solver.max_steps),
-            _deadline(solver),
+            _deadline(solver), s0.shape[1] if solver.control_tangents else n + nf,  # the components controlled
         )
         counter[0] += int(nfev.sum())
         end = torch.from_numpy(np.ascontiguousarray(out[:, -1]))

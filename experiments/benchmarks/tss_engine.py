@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from scipy.integrate import solve_ivp
 
-from tsopt.integrate import Solver, simulate
+from tsopt.integrate import Solver, compiled, simulate
 from tsopt.integrate.backends import Extended, to_numpy
 from tsopt.systems.tss import TetheredSatelliteSystem
 from tsopt.systems.tss.criteria import TSSEnergyCriterion
@@ -70,7 +70,8 @@ def single(a) -> dict:
     runs = {"scipy": Solver("scipy", "DOP853", RTOL, ATOL), "compiled": Solver("auto", "DOP853", RTOL, ATOL)}
     simulate(s, c, t_eval=[0.0, 1.0], solver=runs["compiled"])  # build the value kernel
     simulate(s, c, t_eval=[0.0, 1.0], solver=runs["compiled"], sensitivity="forward", wrt=["k1", "k2"])  # and the forward one
-    times = {k: [] for k in (*runs, "value+gradient")}
+    times = {k: [] for k in (*runs, "value+gradient", "value+gradient split=False", "value+gradient split=True")}
+    cpu = {False: [], True: [], "values": []}
     sols = {}
     for _ in range(a.repeats):
         for name, sol in runs.items():
@@ -80,6 +81,20 @@ def single(a) -> dict:
         w, g = timed(lambda: simulate(s, c, t_eval=[0.0, a.t_end], solver=runs["compiled"], sensitivity="forward",
                                       wrt=["k1", "k2"]))
         times["value+gradient"].append(w)
+        free = Solver("auto", "DOP853", RTOL, ATOL, control_tangents=False)  # the values-only error norm
+        for split in (False, True):  # the two directions in one solve, or one thread each
+            compiled.SPLIT_DIRECTIONS = split
+            try:
+                c0 = time.process_time()
+                w, g = timed(lambda: simulate(s, c, t_eval=[0.0, a.t_end], solver=free,
+                                              sensitivity="forward", wrt=["k1", "k2"]))
+                cpu[split].append(time.process_time() - c0)
+                times[f"value+gradient split={split}"].append(w)
+            finally:
+                compiled.SPLIT_DIRECTIONS = True
+        c0 = time.process_time()
+        w, _ = timed(lambda: simulate(s, c, t_eval=[0.0, a.t_end], solver=runs["compiled"]))
+        cpu["values"].append(time.process_time() - c0)
     ref = simulate(s, c, t_eval=grid, solver=Solver("auto", "DOP853", 1e-12, 1e-10))
     d_ref = depth(s, ref.x[:, 0].numpy())
     med = {k: statistics.median(v) for k, v in times.items()}
@@ -92,6 +107,13 @@ def single(a) -> dict:
           f" ({med['scipy'] / med['compiled']:.0f}x faster)")
     print(f"  value + gradient (k1, k2)     {med['value+gradient']:8.3f} s   {med['value+gradient'] / med['compiled']:.2f}x"
           f" the compiled forward, {med['value+gradient'] / med['scipy']:.4f}x the scipy forward")
+    cpu_v = statistics.median(cpu["values"])
+    print("  the same, solver.control_tangents=false (the error norm on the values only; same steps as the forward):")
+    for split, label in ((False, "directions in one solve"), (True, "one thread per direction")):
+        w = med[f"value+gradient split={split}"]
+        print(f"    {label:26s} {w:8.3f} s   {w / med['compiled']:.2f}x the compiled forward (wall); "
+              f"CPU {statistics.median(cpu[split]) / cpu_v:.2f}x the forward's CPU")
+    out["value+gradient"] = {str(split): med[f"value+gradient split={split}"] / med["compiled"] for split in (False, True)}
     for k, v in out["depth_err_vs_tight_m"].items():
         print(f"  max |depth - tight (rtol 1e-12)| over the horizon, {k:8s}: {v:.2e} m")
     print(f"  psi scipy {out['psi']['scipy']:.12g}, compiled {out['psi']['compiled']:.12g}")
@@ -136,11 +158,22 @@ def scaling(a) -> list[dict]:
         rows.append(row)
         print(f" {n:3d} | {build:16.1f} | {w:8.3f} | {row['ms_per_sim_s']:18.3f} | {nfev:6d} | {nfev / a.t_end:10.1f} | "
               f"{row['us_per_eval']:8.2f}")
+        if a.stiff != "none":  # scipy's implicit method on the compiled rhs and Jacobian (one round: it is slow)
+            st = Solver("numba", a.stiff, RTOL, ATOL)
+            build, _ = timed(lambda st=st: simulate(s, c, t_eval=[0.0, 1.0], solver=st))
+            w, tr = timed(lambda st=st: simulate(s, c, solver=st))
+            row["stiff"] = {"method": a.stiff, "build_s": build, "wall_s": w, "ms_per_sim_s": 1e3 * w / a.t_end,
+                            "nfev": int(tr.nfev)}
+            print(f"     {a.stiff}: {w:8.3f} s, {row['stiff']['ms_per_sim_s']:.3f} ms per simulated s, nfev "
+                  f"{int(tr.nfev)}, x{w / row['wall_s']:.2f} DOP853's time")
     if len(rows) > 1:
         r0, r1 = rows[0], rows[-1]
         print(f"   n {r0['n']} -> {r1['n']}: cost per simulated second x{r1['ms_per_sim_s'] / r0['ms_per_sim_s']:.2f} for "
               f"x{r1['n'] / r0['n']:.0f} particles (evaluations x{r1['nfev'] / r0['nfev']:.2f}, cost per evaluation "
               f"x{r1['us_per_eval'] / r0['us_per_eval']:.2f})")
+        if "stiff" in r0:
+            print(f"   {a.stiff}: n {r0['n']} -> {r1['n']}: cost per simulated second "
+                  f"x{r1['stiff']['ms_per_sim_s'] / r0['stiff']['ms_per_sim_s']:.2f}")
     return rows
 
 
@@ -183,6 +216,20 @@ def implicit(a) -> list[dict]:
                "ratio": w / base, "success": bool(sol.success)}
         rows.append(row)
         print(f"  {method:7s} {w:8.2f} s  x{w / base:5.2f}  nfev {sol.nfev:6d}  njev {row['njev']:4d}  {sol.message}")
+    # the same methods on the compiled rhs (tsopt.integrate.stiff: exact colored Jacobian) and the
+    # compiled DOP853, with the payload depth against a tight run over the same horizon
+    grid = np.linspace(0.0, a.implicit_t_end, 401)
+    ref = simulate(s, c, t_eval=grid, solver=Solver("auto", "DOP853", 1e-12, 1e-10))
+    d_ref = depth(s, ref.x[:, 0].numpy())
+    print("  on the compiled rhs (simulate, solver.backend=numba), times x DOP853 on the numpy rhs above:")
+    for method in ("DOP853", "BDF", "Radau"):
+        sol = Solver("numba", method, RTOL, ATOL)
+        simulate(s, c, t_eval=[0.0, 1.0], solver=sol)  # build
+        w, tr = timed(lambda sol=sol: simulate(s, c, t_eval=grid, solver=sol))
+        err = float(np.abs(depth(s, tr.x[:, 0].numpy()) - d_ref).max())
+        rows.append({"method": f"{method} (compiled rhs)", "wall_s": w, "nfev": int(tr.nfev), "ratio": w / base,
+                     "depth_err_m": err, "success": not bool(tr.failed.any())})
+        print(f"  {method:7s} {w:8.3f} s  x{w / base:6.3f}  nfev {int(tr.nfev):6d}  max |depth - tight| {err:.1e} m")
     return rows
 
 
@@ -195,6 +242,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--implicit-t-end", type=float, default=100.0)
     ap.add_argument("--skip-implicit", action="store_true")
+    ap.add_argument("--stiff", default="Radau", choices=["Radau", "BDF", "none"],
+                    help="implicit method of section 4's second row per n (compiled rhs; 'none': skip)")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     print(f"tether engine benchmark: rtol {RTOL:g}, atol {ATOL:g}; {load()}")

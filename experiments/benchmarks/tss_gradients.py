@@ -26,7 +26,9 @@ The methods, all at rtol 1e-10 / atol 1e-8 (the values-only rows are the time de
 
 - ``forward``: forward sensitivities on the compiled DOP853 (``sensitivity="forward"``), the
   tangents by the generated forward-mode code (``tsopt.integrate.compiled.TANGENTS``, default);
-- ``forward-complex``: the same with ``compiled.TANGENTS = "complex"`` (the complex step);
+- ``forward-free``: the same with ``Solver(control_tangents=False)``: the error norm on the values
+  only, the tangents on the values' steps, the two directions on the two cores;
+- ``forward-complex``: the same as ``forward`` with ``compiled.TANGENTS = "complex"`` (the complex step);
 - ``fd``: the library's central differences, ``value_and_grad(method="fd")`` with its default
   ``fd_step`` (1e-6 in the scaled coordinates: 1.05e-5 in k1, 1e-3 in k2), compiled;
 - ``adjoint``: ``torchdiffeq.odeint_adjoint``, dopri8, on an output grid of spacing
@@ -56,7 +58,7 @@ error comes from.
 Usage:
     PYTHONPATH=. python experiments/benchmarks/tss_gradients.py        # ~30 min here (28.5 min at load 3-4)
     PYTHONPATH=. python experiments/benchmarks/tss_gradients.py [--horizons 200 800 orbit]
-        [--methods forward forward-complex fd adjoint backprop] [--n 20] [--repeats 5] [--json PATH]
+        [--methods forward forward-free forward-complex fd adjoint backprop] [--n 20] [--repeats 5] [--json PATH]
         [--short 10 20] [--adjoint-study 20 1 0.5 0.25 0.1] [--study-timeout 240] [--adjoint-dt S]
         [--max-memory-gb G] [--max-torch-s 300]
     PYTHONPATH=. python experiments/benchmarks/tss_gradients.py --n 3 --horizons 10 --short 1 2 \\
@@ -86,10 +88,12 @@ from tsopt.sensitivity import full_params, value_and_grad
 from tsopt.systems.tss import TetheredSatelliteSystem, linearize
 from tsopt.systems.tss.criteria import TSSEnergyCriterion
 
-METHODS = ("forward", "forward-complex", "fd", "adjoint", "backprop")
+METHODS = ("forward", "forward-free", "forward-complex", "fd", "adjoint", "backprop")
 NAMES = ("k1", "k2")
 RTOL, ATOL = 1e-10, 1e-8
 COMPILED = Solver("auto", "DOP853", RTOL, ATOL)
+#: the values-only error norm: the tangents ride on the values' steps, directions over idle threads
+COMPILED_FREE = Solver("auto", "DOP853", RTOL, ATOL, control_tangents=False)
 TIGHT = Solver("auto", "DOP853", 1e-12, 1e-10)
 TORCH_METHOD = "dopri8"
 #: backprop's memory per right-hand-side evaluation at n = 20 (issue 11), scaled with the state
@@ -202,8 +206,9 @@ def measure(kind: str, n: int, t_end: float, repeats: int = 1, adjoint_dt: float
         if kind == "values-torch":
             tr = simulate(system, criterion, solver=torch_solver())
             return float(tr.psi.detach()[0]), None, tr.nfev
-        if kind in ("forward", "forward-complex"):
-            tr = simulate(system, criterion, solver=COMPILED, sensitivity="forward", wrt=list(NAMES))
+        if kind in ("forward", "forward-free", "forward-complex"):
+            tr = simulate(system, criterion, solver=COMPILED_FREE if kind == "forward-free" else COMPILED,
+                          sensitivity="forward", wrt=list(NAMES))
             return float(tr.psi.detach()[0]), np.array([float(tr.dpsi[k][0]) for k in NAMES]), tr.nfev
         if kind == "fd":
             ev = value_and_grad(system, criterion, space, u, solver=COMPILED, method="fd")

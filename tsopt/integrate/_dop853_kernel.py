@@ -76,6 +76,8 @@ def _stages(first, last, t, y, p, h, K, ytmp):
             ytmp[i] = 0.0
         for r in range(s):
             a = _A[s, r]
+            if a == 0.0:  # 16 of DOP853's 66 stage coefficients (exact: x + 0 * k == x)
+                continue
             for i in range(m):
                 ytmp[i] += K[r, i] * a
         for i in range(m):
@@ -84,8 +86,12 @@ def _stages(first, last, t, y, p, h, K, ytmp):
 
 
 @numba.njit(cache=True)
-def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ys):
-    """One member: writes its outputs at t_eval into ys; returns (status, nfev, steps)."""
+def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ne, ys):
+    """One member: writes its outputs at t_eval into ys; returns (status, nfev, steps).
+
+    The error norm and the initial step control the first ``ne`` components: all of them, or
+    the values ``[x, q]`` only (``N + NF``), so that forward sensitivities ride on the values'
+    steps (CVODES' ``errconS = False``; see tsopt.integrate.compiled)."""
     m = y0.shape[0]
     T = t_eval.shape[0]
     K = np.empty((16, m))
@@ -102,17 +108,17 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ys):
         for j in range(1, T):
             ys[j] = y
         return INVALID, nfev, 0
-    # initial step, scipy.integrate._ivp.common.select_initial_step
+    # initial step, scipy.integrate._ivp.common.select_initial_step, on the controlled components
     interval = abs(tb - t)
-    scale = atol + np.abs(y) * rtol
-    d0 = _rms(y / scale)
-    d1 = _rms(K[0] / scale)
+    scale = atol + np.abs(y[:ne]) * rtol
+    d0 = _rms(y[:ne] / scale)
+    d1 = _rms(K[0, :ne] / scale)
     h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
     h0 = min(h0, interval)
     ytmp = y + h0 * K[0]
     f(t + h0, ytmp, p, K[1])
     nfev += 1
-    d2 = _rms((K[1] - K[0]) / scale) / h0
+    d2 = _rms((K[1, :ne] - K[0, :ne]) / scale) / h0
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
     else:
@@ -124,8 +130,8 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ys):
     j = 1
     steps = 0
     y_new = np.empty(m)
-    err5 = np.empty(m)
-    err3 = np.empty(m)
+    err5 = np.empty(ne)
+    err3 = np.empty(ne)
     F = np.empty((7, m))
     while t < tb:
         if steps >= max_steps:
@@ -156,22 +162,26 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ys):
                 y_new[i] = 0.0
             for r in range(_NS):
                 b = _B[r]
+                if b == 0.0:
+                    continue
                 for i in range(m):
                     y_new[i] += K[r, i] * b
             for i in range(m):
                 y_new[i] = y[i] + h * y_new[i]
             f(t + h, y_new, p, K[_NS])
             nfev += _NS
-            for i in range(m):
+            for i in range(ne):
                 err5[i] = 0.0
                 err3[i] = 0.0
             for r in range(_NS + 1):
                 c5 = _E5[r]
                 c3 = _E3[r]
-                for i in range(m):
+                if c5 == 0.0 and c3 == 0.0:
+                    continue
+                for i in range(ne):
                     err5[i] += K[r, i] * c5
                     err3[i] += K[r, i] * c3
-            for i in range(m):
+            for i in range(ne):
                 sc = atol + max(abs(y[i]), abs(y_new[i])) * rtol
                 err5[i] = err5[i] / sc
                 err3[i] = err3[i] / sc
@@ -180,7 +190,7 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ys):
             if e5 == 0.0 and e3 == 0.0:
                 err = 0.0
             else:
-                err = h_abs * e5 / math.sqrt((e5 + 0.01 * e3) * m)
+                err = h_abs * e5 / math.sqrt((e5 + 0.01 * e3) * ne)
             if err < 1.0:
                 if err == 0.0:
                     factor = _MAX_FACTOR
@@ -206,7 +216,8 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ys):
                 for q in range(4):
                     acc = 0.0
                     for r in range(16):
-                        acc += _D[q, r] * K[r, i]
+                        if _D[q, r] != 0.0:
+                            acc += _D[q, r] * K[r, i]
                     F[3 + q, i] = h * acc
             while j < T and t_eval[j] <= t_new:
                 x = (t_eval[j] - t) / h
@@ -233,7 +244,7 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ys):
 
 
 @numba.njit(cache=True, parallel=True)
-def solve_batch(Y0, P, PV, t_eval, rtol, atol, max_steps, deadline):
+def solve_batch(Y0, P, PV, t_eval, rtol, atol, max_steps, deadline, ne):
     """Every member its own solo solve, members spread over numba's threads."""
     B, m = Y0.shape
     out = np.empty((B, t_eval.shape[0], m))
@@ -241,7 +252,7 @@ def solve_batch(Y0, P, PV, t_eval, rtol, atol, max_steps, deadline):
     nfev = np.empty(B, dtype=np.int64)
     steps = np.empty(B, dtype=np.int64)
     for b in numba.prange(B):
-        st, nf, ns = solve(Y0[b], P[b], PV[b], t_eval, rtol, atol, max_steps, deadline, out[b])
+        st, nf, ns = solve(Y0[b], P[b], PV[b], t_eval, rtol, atol, max_steps, deadline, ne, out[b])
         status[b] = st
         nfev[b] = nf
         steps[b] = ns

@@ -22,8 +22,8 @@ from threadpoolctl import ThreadpoolController
 from torch import nn
 
 from tsopt.dynamics.base import namespace
-from tsopt.integrate import compiled
-from tsopt.integrate.solver import Solver
+from tsopt.integrate import compiled, stiff
+from tsopt.integrate.solver import NUMBA_METHODS, Solver
 from tsopt.integrate.trace import TracedModel, TraceError, trace
 
 #: torchdiffeq's adaptive methods, which take the ``max_num_steps`` option
@@ -36,7 +36,7 @@ def choose_backend(solver: Solver, system, criterion, p) -> tuple[str, TracedMod
     ``"auto"`` is ``"numba"`` when the method is DOP853 and the model traces, else
     ``"scipy"``; ``"numba"`` asked for explicitly raises a ValueError naming what did not trace.
     """
-    if solver.backend not in ("auto", "numba") or (solver.backend == "auto" and solver.method != "DOP853"):
+    if solver.backend not in ("auto", "numba") or (solver.backend == "auto" and solver.method not in NUMBA_METHODS):
         return ("scipy" if solver.backend == "auto" else solver.backend), None
     try:
         return "numba", _trace_cached(system, criterion, p)
@@ -126,12 +126,23 @@ def solve_compiled(traced: TracedModel, forward: bool, s0: torch.Tensor, P: torc
     """
     solve_batch = compiled.kernels(traced, forward)
     t_np = np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float64)
+    Y0 = np.ascontiguousarray(s0.detach().cpu().numpy(), dtype=np.float64)
+    Pn = np.ascontiguousarray(P.detach().cpu().numpy())
+    PVn = np.ascontiguousarray(PV.detach().cpu().numpy(), dtype=np.float64)
+    if solver.method in stiff.METHODS:  # scipy's implicit methods on the compiled rhs and Jacobian
+        with _blas().limit(limits=1, user_api="blas"):
+            return stiff.solve(traced, forward, Y0, Pn, PVn, t, solver, counter)
+    B = Y0.shape[0]
+    groups = compiled.direction_groups(B, Pn.shape[1]) if forward and not solver.control_tangents else 1
+    if groups > 1:  # idle threads: the directions in groups, one thread each (bit for bit the same)
+        Y0, Pn = compiled.split_directions(Y0, Pn, traced.n, traced.nf, groups)
+        PVn = np.ascontiguousarray(np.repeat(PVn, groups, axis=0))
+    ne = Y0.shape[1] if solver.control_tangents else traced.n + traced.nf  # the components the error norm controls
     out, status, nfev, _ = solve_batch(
-        np.ascontiguousarray(s0.detach().cpu().numpy(), dtype=np.float64),
-        np.ascontiguousarray(P.detach().cpu().numpy()),
-        np.ascontiguousarray(PV.detach().cpu().numpy(), dtype=np.float64),
-        t_np, float(solver.rtol), float(solver.atol), int(solver.max_steps), _deadline(solver),
+        Y0, Pn, PVn, t_np, float(solver.rtol), float(solver.atol), int(solver.max_steps), _deadline(solver), ne,
     )
+    if groups > 1:
+        out, status = compiled.join_directions(out, status, B, P.shape[1], traced.n, traced.nf, groups)
     counter[0] += int(nfev.sum())
     reasons = [compiled.REASONS.get(int(st), "").format(max_steps=solver.max_steps, max_wall_s=solver.max_wall_s)
                for st in status]
@@ -167,7 +178,7 @@ def to_numpy(p: Mapping[str, torch.Tensor]) -> dict[str, np.ndarray]:
     return {k: v.detach().cpu().numpy() for k, v in p.items()}
 
 
-def _solve_scipy(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver):
+def _solve_scipy(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver, jac=None):
     """``solve_ivp`` on ``func``, which evaluates in numpy (its parameters are numpy arrays).
 
     Members whose start or first derivative is not finite are taken out of the solve (their
@@ -205,6 +216,7 @@ def _solve_scipy(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver):
             sol = solve_ivp(
                 fun, (float(t_np[0]), float(t_np[-1])), y0.reshape(-1),
                 method=solver.method, t_eval=t_np, rtol=solver.rtol, atol=solver.atol,
+                **({} if jac is None else {"jac": jac}),
             )
     except _BudgetSpent:
         if deadline and time.perf_counter() > deadline:

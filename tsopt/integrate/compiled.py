@@ -21,6 +21,13 @@ derivative rule. Both are exact derivatives of the same discrete scheme; on the 
 one evaluation with two directions costs 2.5 us by ``jvp``, 8.9 us by the complex step, 0.55 us
 for the values alone.
 
+The error norm controls the first ``ne`` components: all of them (``Solver.control_tangents``,
+the default, as scipy and CVODES' ``errconS = True`` do), or the values ``[x, q]`` only, so that
+forward sensitivities take the values solve's steps (``errconS = False``). The latter saves the
+20-bead tether 31 % of its evaluations over 800 s and makes the directions separable: a member
+whose directions are solved in groups (:func:`direction_groups`, one thread each where a batch
+leaves threads idle) gives the same values and tangents bit for bit.
+
 Budgets (issue 10): every member has a step budget (``max_steps``) and the solver's minimum
 step (10 ulp of t); a non-finite start or right-hand side, a step too small, or a spent budget
 ends that member with a status, never a hang or an exception.
@@ -52,6 +59,9 @@ REASONS = {
 #: how the forward-sensitivity kernels evaluate the tangents: "symbolic" (the generated
 #: ``jvp``) or "complex" (the complex step of ``ext``, the reference the tests hold ``jvp`` to)
 TANGENTS = "symbolic"
+#: solve the tangent directions of a batch smaller than numba's thread count in groups, one
+#: thread each (:func:`direction_groups`); False: one solve per member on one thread
+SPLIT_DIRECTIONS = True
 _TEMPLATE = Path(__file__).with_name("_dop853_kernel.py")
 _CACHE: dict[tuple, tuple] = {}
 _LOCK = threading.Lock()
@@ -115,7 +125,7 @@ def _module_source(traced: TracedModel, mode: str) -> str:
     )
 
 
-def _tangent_rows(P):
+def tangent_rows(P):
     """The complex-step parameter rows ``(B, h, n_p)`` of the forward path as ``jvp`` reads
     them: ``(B, 1 + h, n_p)`` real, the values then the tangent of each direction."""
     from tsopt.integrate.forward import COMPLEX_STEP  # forward imports this module
@@ -134,7 +144,7 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 def _solve_symbolic(solve_batch, Y0, P, *rest):
-    return solve_batch(Y0, _tangent_rows(P), *rest)
+    return solve_batch(Y0, tangent_rows(P), *rest)
 
 
 def import_generated(source: str, prefix: str):
@@ -166,8 +176,77 @@ def _load(traced: TracedModel, mode: str):
         return _CACHE[key]
 
 
+def direction_groups(B: int, h: int, threads: int | None = None) -> int:
+    """How many groups the ``h`` tangent directions of ``B`` members are solved in.
+
+    Where the error norm controls the values only (``Solver.control_tangents`` False), a member's steps do not
+    depend on which directions ride along: a member solved once per group of directions
+    gives bit for bit the values and the tangents of one solve with all of them. Where a
+    batch leaves threads idle (one L-BFGS-B design on 2 cores), each group runs on its own
+    thread: the values are computed once per group (more CPU), the wall time falls to about
+    the cost of the largest group. 1 where the batch already fills the threads."""
+    threads = numba_threads() if threads is None else threads
+    if not SPLIT_DIRECTIONS or h < 2 or B >= threads:
+        return 1
+    return min(h, max(1, threads // B))
+
+
+def numba_threads() -> int:
+    import numba  # noqa: PLC0415 - numba's import costs ~0.3 s; only the compiled path needs it
+
+    return int(numba.get_num_threads())
+
+
+def split_directions(Y0: np.ndarray, P: np.ndarray, n: int, nf: int, groups: int):
+    """``(Y0, P)`` of ``B`` members with ``h`` directions (``[x, q, S, S_q]`` rows, ``(B, h,
+    n_p)`` parameter rows) as ``B * groups`` members of ``c = ceil(h / groups)`` directions
+    each, member ``b`` first; a last group short of ``c`` is padded with zero directions."""
+    B, h = P.shape[0], P.shape[1]
+    c = -(-h // groups)
+    m1 = n + nf
+    S = np.zeros((B, groups * c, n))
+    Sq = np.zeros((B, groups * c, nf))
+    S[:, :h] = Y0[:, m1 : m1 + h * n].reshape(B, h, n)
+    Sq[:, :h] = Y0[:, m1 + h * n :].reshape(B, h, nf)
+    Pp = np.empty((B, groups * c, P.shape[2]), dtype=P.dtype)
+    Pp[:, :h] = P
+    Pp[:, h:] = P[:, :1].real  # zero tangent
+    Ys = np.concatenate([
+        np.repeat(Y0[:, None, :m1], groups, axis=1),
+        S.reshape(B, groups, c * n),
+        Sq.reshape(B, groups, c * nf),
+    ], axis=2)
+    return np.ascontiguousarray(Ys.reshape(B * groups, -1)), np.ascontiguousarray(Pp.reshape(B * groups, c, -1))
+
+
+def join_directions(out: np.ndarray, status: np.ndarray, B: int, h: int, n: int, nf: int, groups: int):
+    """The outputs ``(B * groups, T, m)`` of :func:`split_directions`' members as ``(B, T,
+    m1 + h (n + nf))`` rows of ``B`` members, and one status per member (its first failure)."""
+    c = -(-h // groups)
+    m1 = n + nf
+    T = out.shape[1]
+    o = out.reshape(B, groups, T, -1)
+    S = o[..., m1 : m1 + c * n].reshape(B, groups, T, c, n).transpose(0, 2, 1, 3, 4).reshape(B, T, groups * c, n)
+    Sq = o[..., m1 + c * n :].reshape(B, groups, T, c, nf).transpose(0, 2, 1, 3, 4).reshape(B, T, groups * c, nf)
+    joined = np.concatenate([o[:, 0, :, :m1], S[:, :, :h].reshape(B, T, h * n), Sq[:, :, :h].reshape(B, T, h * nf)],
+                            axis=2)
+    st = status.reshape(B, groups)
+    first = np.where((st != OK).any(axis=1), st[np.arange(B), np.argmax(st != OK, axis=1)], OK)
+    return joined, first
+
+
+def functions(traced: TracedModel):
+    """The compiled module of ``traced`` whose ``ext``, ``valid`` and ``jvp`` (where every op has
+    a derivative rule, else None) other integrators call (:mod:`tsopt.integrate.stiff`)."""
+    with _LOCK:
+        mode = _mode(traced, True)
+    if mode != "symbolic":
+        raise ValueError("the implicit methods need the generated forward-mode code (an op of this model has no derivative rule)")
+    return _load(traced, mode)[0]
+
+
 def kernels(traced: TracedModel, forward: bool):
-    """The compiled batch solver ``solve_batch(Y0, P, PV, t_eval, rtol, atol, max_steps, deadline)`` of
+    """The compiled batch solver ``solve_batch(Y0, P, PV, t_eval, rtol, atol, max_steps, deadline, ne)`` of
     a traced model: values (``forward=False``) or forward sensitivities (``P`` the ``(B, h, n_p)``
     complex-step parameter rows, tangents as :data:`TANGENTS` says). Compiled once per
     model and machine (numba's disk cache), loaded once per process: a later call with the

@@ -7,8 +7,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 BACKENDS = ("auto", "numba", "scipy", "torchdiffeq")
-#: methods of the compiled backend (tsopt.integrate.compiled): scipy's DOP853, ported
-NUMBA_METHODS = ("DOP853",)
+#: methods of the compiled backend: scipy's DOP853, ported (tsopt.integrate.compiled), and
+#: scipy's implicit Radau and BDF on the compiled right-hand side and Jacobian (tsopt.integrate.stiff)
+NUMBA_METHODS = ("DOP853", "Radau", "BDF")
 SCIPY_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 TORCHDIFFEQ_METHODS = (
     "dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun",
@@ -23,7 +24,9 @@ class Solver:
     Args:
         backend: ``"auto"`` (default: ``"numba"`` where the model's right-hand side traces
             into scalar code, else ``"scipy"``), ``"numba"`` (scipy's DOP853 compiled, each
-            batch member with its own steps, :mod:`tsopt.integrate.compiled`), ``"scipy"``
+            batch member with its own steps, :mod:`tsopt.integrate.compiled`; or scipy's
+            implicit ``Radau`` / ``BDF`` on the compiled right-hand side and its exact sparse
+            Jacobian, members solved alone, :mod:`tsopt.integrate.stiff`), ``"scipy"``
             (``solve_ivp`` with the numpy right-hand side) or ``"torchdiffeq"`` (torch:
             backprop, adjoint, GPU).
         method: a method of that backend (``NUMBA_METHODS`` / ``SCIPY_METHODS`` /
@@ -38,6 +41,14 @@ class Solver:
         max_wall_s: optional wall-time budget of one solve (s; ``None``: none), checked every
             1024 steps (numba), 256 evaluations (scipy) or step (torchdiffeq).
         options: extra torchdiffeq options (e.g. ``{"step_size": 0.01}`` for fixed-step methods).
+        control_tangents: forward sensitivities on the compiled DOP853: hold the tangents to
+            the tolerance too (default True: CVODES' ``errconS = True``, what the scipy backend
+            does). False: the error norm controls the values only and the tangents ride on the
+            values' steps, so value and gradient take fewer evaluations (31 % fewer on the
+            20-bead tether over 800 s), psi equals the values solve's, and the directions of a
+            single design are spread over idle threads (bit for bit the same); the gradients
+            are then up to ~3x less accurate at the same rtol (pendulum, rtol 1e-10: 8.6e-7
+            against 3.3e-7 relative; experiments/benchmarks/README.md, section 5).
     """
 
     backend: str = "auto"
@@ -48,6 +59,7 @@ class Solver:
     max_steps: int = 200_000
     max_wall_s: float | None = None
     options: Mapping = field(default_factory=dict)
+    control_tangents: bool = True
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -70,5 +82,7 @@ class Solver:
             and math.isfinite(self.max_wall_s) and self.max_wall_s > 0
         ):
             raise ValueError(f"solver.max_wall_s={self.max_wall_s!r} must be a number of seconds > 0, or null")
+        if not isinstance(self.control_tangents, bool):
+            raise ValueError(f"solver.control_tangents={self.control_tangents!r} must be true or false")
         if int(self.adjoint_grid) < 2:
             raise ValueError(f"solver.adjoint_grid={self.adjoint_grid} must be >= 2")
