@@ -196,6 +196,7 @@ class SolverConf:
     adjoint_grid: int = _SOLVER["adjoint_grid"]
     max_steps: int = _SOLVER["max_steps"]
     max_wall_s: Optional[float] = _SOLVER["max_wall_s"]
+    compile: bool = _SOLVER["compile"]  # torchdiffeq adaptive RK: each step one torch.compile'd graph
     control_tangents: bool = _SOLVER["control_tangents"]  # compiled forward sensitivities: tangents in the error norm
 
 

@@ -10,8 +10,9 @@ of both against a tight solve (DOP853 rtol 1e-12 / atol 1e-14, each design alone
   [x, q, S, S_q] with the tangents by the complex step in the same numba function;
 - one forward, value + gradient (c, d, k), 64 designs (values), 1024 designs (forward
   sensitivities; the reference loop is timed on its first ``--loop-sample`` designs, per
-  design), torchdiffeq dopri8, the adjoint's gradient error, and each batch member's error
-  against its solo solve (the issue's "within a factor 2").
+  design), torchdiffeq dopri8 (its steps compiled, ``Solver(compile=True)``; eager torchdiffeq
+  beside it), the adjoint's gradient error, and each batch member's error against its solo
+  solve (the issue's "within a factor 2").
 
 GPU rows (torchdiffeq dopri8, 1024 and 16384 designs) run only where CUDA is available.
 
@@ -40,6 +41,8 @@ from tsopt.systems.pendulum import ElasticPendulum
 
 DEFAULT = Solver()
 DOPRI8 = Solver("torchdiffeq", "dopri8", 1e-8, 1e-10)
+#: the same method with each step one torch.compile'd function (tsopt.integrate.torch_compiled)
+DOPRI8_COMPILED = Solver("torchdiffeq", "dopri8", 1e-8, 1e-10, compile=True)
 TIGHT = Solver("numba", "DOP853", 1e-12, 1e-14)
 EPS = 1e-20
 #: issue 9's targets: ratio of tsopt's time to the reference's (per design for batches)
@@ -209,8 +212,12 @@ def main(argv: list[str] | None = None) -> None:
         rel(last["tsopt"], psi_ref), rel(last["ref numba"], psi_ref))
     row("value + gradient (c, d, k), forward sens.", fast["tsopt vg"], fast["ref numba vg"], "vg",
         rel(g_ts, g_ref), rel(last["ref numba vg"][1], g_ref))
+    t0 = time.perf_counter()  # the compile, outside the timings (once per model, batch shape and grad mode)
+    simulate(system, crit, nominal_t, solver=DOPRI8_COMPILED)
+    compile_s = time.perf_counter() - t0
     slow, slast = bench({
-        "dopri8": lambda: float(simulate(system, crit, nominal_t, solver=DOPRI8).psi[0]),
+        "dopri8": lambda: float(simulate(system, crit, nominal_t, solver=DOPRI8_COMPILED).psi[0]),
+        "dopri8 eager": lambda: float(simulate(system, crit, nominal_t, solver=DOPRI8).psi[0]),
         "ref numpy": lambda: ref_values(system, nominal, numpy_rhs=True, rtol=DOPRI8.rtol, atol=DOPRI8.atol),
     }, max(1, min(3, args.repeats)))
     row("torchdiffeq dopri8 rtol 1e-8, one forward", slow["dopri8"], slow["ref numpy"], "dopri8",
@@ -249,6 +256,9 @@ def main(argv: list[str] | None = None) -> None:
           "relative; batches: per design, norm-wise, worst design) against DOP853 rtol 1e-12 solo solves.")
     print(f"old default for comparison (scipy backend, numpy RHS): one forward {fast['tsopt scipy']:.4f}s = "
           f"{fast['tsopt scipy'] / fast['ref numba']:.2f}x the numba reference")
+    print(f"dopri8 row: compile=True (each step one torch.compile'd function; its compile {compile_s:.1f}s, the first "
+          f"call, not timed); eager torchdiffeq dopri8 {slow['dopri8 eager']:.4f}s = "
+          f"{slow['dopri8 eager'] / slow['ref numpy']:.1f}x the same reference, psi error {rel(slast['dopri8 eager'], psi_ref):.1e}")
 
     # each batch member as accurate as alone: error in the batch / error solo, worst member
     solo = np.array([float(simulate(system, crit, {k: v[i] for k, v in d64.items()}).psi[0]) for i in range(16)])

@@ -24,6 +24,8 @@ from torch import nn
 from tsopt.dynamics.base import namespace
 from tsopt.integrate import compiled, stiff
 from tsopt.integrate.solver import NUMBA_METHODS, Solver
+from tsopt.integrate.torch_compiled import StepFailed, WallTimeSpent
+from tsopt.integrate.torch_compiled import odeint as odeint_compiled
 from tsopt.integrate.trace import TracedModel, TraceError, trace
 
 #: torchdiffeq's adaptive methods, which take the ``max_num_steps`` option
@@ -231,7 +233,25 @@ def _solve_scipy(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver, jac=No
     return out, ""
 
 
+def _solve_torch_compiled(func: Extended, s0, t, solver: Solver):
+    """:func:`tsopt.integrate.torch_compiled.odeint`: torchdiffeq's method, each step compiled."""
+    try:
+        out = odeint_compiled(
+            func.system, func.criterion, func.n, func.p, s0, t, method=solver.method, rtol=solver.rtol,
+            atol=solver.atol, max_steps=int(solver.max_steps), deadline=_deadline(solver), counter=func.counter,
+        )
+    except WallTimeSpent:
+        return None, f"torchdiffeq {solver.method}: wall-time budget spent (solver.max_wall_s={solver.max_wall_s})"
+    except StepFailed as err:
+        return None, f"torchdiffeq {solver.method} (compiled) failed: {err}"
+    return out, ""
+
+
 def _solve_torchdiffeq(func, s0, t, solver: Solver, adjoint: bool, adjoint_params=()):
+    # solver.compile: the state solve's steps compiled; the adjoint and other right-hand sides
+    # (the forward-sensitivity system) stay on torchdiffeq
+    if solver.compile and not adjoint and isinstance(func, Extended):
+        return _solve_torch_compiled(func, s0, t, solver)
     options = dict(solver.options)
     adjoint_options = {"norm": "seminorm"}
     if solver.method in _TORCHDIFFEQ_ADAPTIVE:

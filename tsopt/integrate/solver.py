@@ -15,6 +15,8 @@ TORCHDIFFEQ_METHODS = (
     "dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun",
     "euler", "midpoint", "heun3", "rk4", "explicit_adams", "implicit_adams",
 )
+#: torchdiffeq methods with a compiled step (``compile=True``; tsopt.integrate.torch_compiled)
+COMPILED_METHODS = ("dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun")
 
 
 @dataclass(frozen=True)
@@ -41,6 +43,13 @@ class Solver:
         max_wall_s: optional wall-time budget of one solve (s; ``None``: none), checked every
             1024 steps (numba), 256 evaluations (scipy) or step (torchdiffeq).
         options: extra torchdiffeq options (e.g. ``{"step_size": 0.01}`` for fixed-step methods).
+        compile: torchdiffeq backend, adaptive Runge-Kutta methods (``COMPILED_METHODS``):
+            take each step as one ``torch.compile``'d function
+            (:mod:`tsopt.integrate.torch_compiled`), the same method and step-size control as
+            torchdiffeq at ~20x less time per solve, for values and ``sensitivity="backprop"``
+            (the adjoint stays on torchdiffeq). Compiling costs ~5-40 s per model, batch shape
+            and grad mode, so it pays over the many solves of an optimization. ``options``
+            are torchdiffeq's and are refused with it.
         control_tangents: forward sensitivities on the compiled DOP853: hold the tangents to
             the tolerance too (default True: CVODES' ``errconS = True``, what the scipy backend
             does). False: the error norm controls the values only and the tangents ride on the
@@ -59,6 +68,7 @@ class Solver:
     max_steps: int = 200_000
     max_wall_s: float | None = None
     options: Mapping = field(default_factory=dict)
+    compile: bool = False
     control_tangents: bool = True
 
     def __post_init__(self) -> None:
@@ -84,5 +94,13 @@ class Solver:
             raise ValueError(f"solver.max_wall_s={self.max_wall_s!r} must be a number of seconds > 0, or null")
         if not isinstance(self.control_tangents, bool):
             raise ValueError(f"solver.control_tangents={self.control_tangents!r} must be true or false")
+        if not isinstance(self.compile, bool):
+            raise ValueError(f"solver.compile={self.compile!r} must be true or false")
+        if self.compile and (self.backend != "torchdiffeq" or self.method not in COMPILED_METHODS or self.options):
+            raise ValueError(
+                f"solver.compile=true needs solver.backend='torchdiffeq' with an adaptive Runge-Kutta method "
+                f"{list(COMPILED_METHODS)} and no torchdiffeq options; got backend='{self.backend}', "
+                f"method='{self.method}', options={dict(self.options)}"
+            )
         if int(self.adjoint_grid) < 2:
             raise ValueError(f"solver.adjoint_grid={self.adjoint_grid} must be >= 2")
