@@ -170,6 +170,7 @@ def test_wall_time_budget_on_every_backend():
     huge = 10**9  # the step budget out of the way: the wall-time budget must end these solves
     for solver, limit in ((Solver(backend="numba", rtol=1e-12, atol=1e-14, max_steps=huge, max_wall_s=0.2), 5.0),
                           (Solver(backend="scipy", max_steps=huge, max_wall_s=0.5), 10.0),
+                          (Solver(backend="numba", method="Radau", max_steps=huge, max_wall_s=0.5), 10.0),
                           (Solver(backend="torchdiffeq", method="dopri5", max_steps=huge, max_wall_s=0.5), 10.0)):
         t0 = time.perf_counter()
         tr = simulate(system, THETA, solver=solver)

@@ -280,13 +280,16 @@ def main(argv: list[str] | None = None) -> None:
         cuda = torch.device("cuda")
         for n in (1024, 16384):
             dn = {k: v.to(cuda) for k, v in designs(system, n, seed=2).items()}
-            simulate(system, crit, {k: v[:8] for k, v in dn.items()}, solver=DOPRI8)
-            torch.cuda.synchronize()
-            t0 = time.perf_counter()
-            simulate(system, crit, dn, solver=DOPRI8)
-            torch.cuda.synchronize()
-            dt = time.perf_counter() - t0
-            print(f"GPU {torch.cuda.get_device_name()}: dopri8 {n} designs {dt:.2f}s = {n / dt:.0f} designs/s")
+            for label, sol, warm in (("eager", DOPRI8, {k: v[:8] for k, v in dn.items()}),
+                                     ("compiled steps", DOPRI8_COMPILED, dn)):  # its compile: this batch shape
+                simulate(system, crit, warm, solver=sol)
+                torch.cuda.synchronize()
+                t0 = time.perf_counter()
+                simulate(system, crit, dn, solver=sol)
+                torch.cuda.synchronize()
+                dt = time.perf_counter() - t0
+                print(f"GPU {torch.cuda.get_device_name()}: dopri8 ({label}) {n} designs {dt:.2f}s = "
+                      f"{n / dt:.0f} designs/s")
     else:
         print("GPU rows: no CUDA device here (they run where torch.cuda.is_available())")
     print(f"load average at end {os.getloadavg()[0]:.2f}")

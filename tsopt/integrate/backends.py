@@ -180,7 +180,7 @@ def to_numpy(p: Mapping[str, torch.Tensor]) -> dict[str, np.ndarray]:
     return {k: v.detach().cpu().numpy() for k, v in p.items()}
 
 
-def _solve_scipy(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver, jac=None):
+def _solve_scipy(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver, jac=None, deadline: float | None = None):
     """``solve_ivp`` on ``func``, which evaluates in numpy (its parameters are numpy arrays).
 
     Members whose start or first derivative is not finite are taken out of the solve (their
@@ -190,7 +190,7 @@ def _solve_scipy(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver, jac=No
     shape = tuple(s0.shape)
     # The step budget as a budget of evaluations (DOP853 takes 12 per step, others fewer).
     budget = [16 * int(solver.max_steps)]
-    deadline = _deadline(solver)
+    deadline = _deadline(solver) if deadline is None else deadline  # a batch's one deadline (stiff.solve)
     dead = np.zeros(shape[0], dtype=bool)
 
     def fun(ti, y):

@@ -152,9 +152,10 @@ def solve(traced: TracedModel, forward: bool, Y0: np.ndarray, P: np.ndarray, PV:
     """Every member of ``Y0`` ``(B, m)`` solved alone by scipy's ``solver.method`` on the compiled
     right-hand side; ``P`` the packed parameters (``(B, n_p)``, or the ``(B, h, n_p)`` complex-step
     rows of forward sensitivities). Returns ``(T, B, m)`` and a reason per member."""
-    from tsopt.integrate.backends import _solve_scipy  # backends imports this module
+    from tsopt.integrate.backends import _deadline, _solve_scipy  # backends imports this module
 
     m = model(traced)
+    deadline = _deadline(solver)  # solver.max_wall_s bounds the whole batch, as on the compiled DOP853
     B = Y0.shape[0]
     outs, reasons = [], []
     for b in range(B):
@@ -168,7 +169,7 @@ def solve(traced: TracedModel, forward: bool, Y0: np.ndarray, P: np.ndarray, PV:
                 m.prepare(float(t[0]), Y0[b, : m.m1], prows[0])
         member = _Member(m, np.ascontiguousarray(prows), PV[b], h, counter)
         sol, reason = _solve_scipy(member, torch.from_numpy(Y0[b : b + 1]), t, solver,
-                                   jac=member.jac if m.color is not None else None)
+                                   jac=member.jac if m.color is not None else None, deadline=deadline)
         if sol is None:
             sol = torch.full((len(t), 1, Y0.shape[1]), float("nan"), dtype=torch.float64)
         reason = reason[0] if isinstance(reason, list) else reason
