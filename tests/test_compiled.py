@@ -477,3 +477,36 @@ def test_implicit_path_reports_a_non_finite_member():
     tr = simulate(system, THETA, {"c": torch.tensor([20.0, float("nan")], **F64)}, solver=STIFF[0])
     assert tr.failed.tolist() == [False, True]
     assert "non-finite" in tr.reasons[1]
+
+
+@pytest.mark.parametrize("name", ["pendulum", "tmd", "tether"])
+def test_one_pass_tangents_equal_jvp_bit_for_bit(name):
+    """``dual`` (one direction, each tangent right after its value) is ``jvp``'s statements in
+    another order: the same values and tangents to the last bit."""
+    import numba
+
+    from tsopt.integrate.backends import _trace_cached
+    from tsopt.systems.tss import TetheredSatelliteSystem
+    from tsopt.systems.tss.criteria import TSSEnergyCriterion
+
+    system, crit = {"pendulum": (ElasticPendulum(t_end=5.0), THETA),
+                    "tmd": (TunedMassDamper(), SquaredStateIntegral("x1")),
+                    "tether": (TetheredSatelliteSystem(n=3, t_end=5.0), TSSEnergyCriterion())}[name]
+    crit.bind(system)
+    with torch.no_grad():
+        p = system.prepare(system.values())
+        traced = _trace_cached(system, crit, p)
+        x0 = torch.cat([system.initial_state(p).reshape(-1), torch.zeros(traced.nf, **F64)]).numpy()
+        prow = traced.pack(p, 1)[0].numpy()
+    ns = {"np": np}
+    exec(traced.jvp_source, ns)
+    exec(traced.dual_source, ns)
+    jvp, dual = (numba.njit(error_model="numpy")(ns[k]) for k in ("jvp", "dual"))
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        y = np.concatenate([x0 * (1 + 1e-2 * rng.standard_normal(x0.shape)), rng.standard_normal(x0.shape)])
+        P = np.stack([prow, rng.standard_normal(prow.shape)])
+        a, b = np.empty_like(y), np.empty_like(y)
+        jvp(0.7, y, P, a)
+        dual(0.7, y, P, b)
+        assert np.array_equal(a, b) and np.isfinite(a).all()

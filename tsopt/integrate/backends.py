@@ -126,7 +126,6 @@ def solve_compiled(traced: TracedModel, forward: bool, s0: torch.Tensor, P: torc
     ``(T, B, m)`` and a reason per member (``""`` where it succeeded or left the model's
     domain, which :func:`simulate` reports with the model's own reason).
     """
-    solve_batch = compiled.kernels(traced, forward)
     t_np = np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float64)
     Y0 = np.ascontiguousarray(s0.detach().cpu().numpy(), dtype=np.float64)
     Pn = np.ascontiguousarray(P.detach().cpu().numpy())
@@ -139,6 +138,7 @@ def solve_compiled(traced: TracedModel, forward: bool, s0: torch.Tensor, P: torc
     if groups > 1:  # idle threads: the directions in groups, one thread each (bit for bit the same)
         Y0, Pn = compiled.split_directions(Y0, Pn, traced.n, traced.nf, groups)
         PVn = np.ascontiguousarray(np.repeat(PVn, groups, axis=0))
+    solve_batch = compiled.kernels(traced, forward, one_direction=groups > 1 and Pn.shape[1] == 1)
     ne = Y0.shape[1] if solver.control_tangents else traced.n + traced.nf  # the components the error norm controls
     out, status, nfev, _ = solve_batch(
         Y0, Pn, PVn, t_np, float(solver.rtol), float(solver.atol), int(solver.max_steps), _deadline(solver), ne,

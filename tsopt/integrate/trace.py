@@ -203,24 +203,29 @@ def _emit(graph: _Graph, outputs: list, leaf=_leaf) -> tuple[list[str], dict[int
     names: dict[int, str] = {}
     lines: list[str] = []
     for i in sorted(_reachable(graph, outputs)):
-        op, args = graph.nodes[i]
-        if op == "leaf":
-            names[i] = leaf(*args)
-            continue
-        a = [_expr(graph, x, names) for x in args]
-        if op in _COMPARE:  # on the real part, so that complex-step evaluations branch alike
-            rhs = f"(({a[0]}).real {_BINARY[op]} ({a[1]}).real)"
-        elif op in _BINARY:
-            rhs = f"({a[0]} {_BINARY[op]} {a[1]})"
-        elif op == "neg":
-            rhs = f"(-{a[0]})"
-        elif op in _UNARY:
-            rhs = f"np.{op}({a[0]})"
-        else:  # pragma: no cover - every op created above is listed
-            raise TraceError(f"unknown op {op}")
-        names[i] = f"v{i}"
-        lines.append(f"    v{i} = {rhs}")
+        _assign(graph, i, names, lines, leaf)
     return lines, names
+
+
+def _assign(graph: _Graph, i: int, names: dict[int, str], lines: list[str], leaf=_leaf) -> None:
+    """Name node ``i`` (its arguments named already) and append its assignment to ``lines``."""
+    op, args = graph.nodes[i]
+    if op == "leaf":
+        names[i] = leaf(*args)
+        return
+    a = [_expr(graph, x, names) for x in args]
+    if op in _COMPARE:  # on the real part, so that complex-step evaluations branch alike
+        rhs = f"(({a[0]}).real {_BINARY[op]} ({a[1]}).real)"
+    elif op in _BINARY:
+        rhs = f"({a[0]} {_BINARY[op]} {a[1]})"
+    elif op == "neg":
+        rhs = f"(-{a[0]})"
+    elif op in _UNARY:
+        rhs = f"np.{op}({a[0]})"
+    else:  # pragma: no cover - every op created above is listed
+        raise TraceError(f"unknown op {op}")
+    names[i] = f"v{i}"
+    lines.append(f"    v{i} = {rhs}")
 
 
 def _ext_source(graph: _Graph, outputs: list) -> str:
@@ -341,17 +346,10 @@ def _jvp_leaf(name: str, i: int) -> str:
     return f"p[0, {i}]" if name == "p" else _leaf(name, i)
 
 
-def _jvp_source(graph: _Graph, outputs: list, n: int, nf: int) -> str | None:
-    """Source of ``jvp(t, s, p, out)``: the values and the tangents of ``outputs`` in real
-    arithmetic, in the layout of the kernel's forward-sensitivity right-hand side.
-
-    Reads the state ``s[:n]``, the state tangent of direction ``j`` at ``s[n + nf + j n:]``,
-    the parameters ``p[0]`` and the parameter tangents of direction ``j`` ``p[1 + j]`` (``p``
-    is ``(1 + h, n_p)``); writes ``[x', q', S', S_q']``: the ``n + nf`` values, then ``n`` state
-    tangents per direction, then ``nf`` integrand tangents per direction. The values and every
-    chain-rule factor (cos(x) for d sin(x), 1 / b for d(a / b)) are computed once, the tangent
-    loop over the directions is products and sums. None where an op has no rule.
-    """
+def _chain_rules(graph: _Graph, outputs: list):
+    """``(needed, live, rules)`` of ``outputs``: the reachable nodes in order, those carrying a
+    tangent, and each one's chain rule (:func:`_partials`; its new factor nodes join the graph,
+    hash-consed, so a second call finds the same nodes). None where an op has no rule."""
     needed = sorted(_reachable(graph, outputs))
     live: set[int] = set()
     rules: dict[int, list] = {}
@@ -369,6 +367,74 @@ def _jvp_source(graph: _Graph, outputs: list, n: int, nf: int) -> str | None:
         if terms:
             rules[i] = terms
             live.add(i)
+    return needed, live, rules
+
+
+def _dual_source(graph: _Graph, outputs: list, n: int, nf: int) -> str | None:
+    """Source of ``dual(t, s, p, out)``: :func:`_jvp_source`'s function for one direction
+    (``p`` is ``(2, n_p)``), emitted in one pass, each node's tangent right after its value
+    (and its factors), as dual numbers are. ``jvp`` computes every value and factor first and
+    then loops over the directions, so all ~2000 of them stay live across the loop (spilled to
+    the stack: the 20-bead tether's jvp costs 3.7x its values with one direction); here a value
+    dies when its last value and tangent use is past. Same statements, same arithmetic: the
+    output equals ``jvp``'s with one direction bit for bit (tested)."""
+    chain = _chain_rules(graph, outputs)
+    if chain is None:
+        return None
+    needed, live, rules = chain
+    m1 = n + nf
+    names: dict[int, str] = {}
+    lines: list[str] = []
+
+    def value(i: int) -> None:  # node i's value, its arguments first (factor nodes come late in id order)
+        if i in names:
+            return
+        for a in graph.nodes[i][1]:
+            if isinstance(a, Sym):
+                value(a.id)
+        _assign(graph, i, names, lines, _jvp_leaf)
+
+    dn: dict[int, str] = {}
+    for i in needed:
+        value(i)
+        op, args = graph.nodes[i]
+        if op == "leaf" and i in live:
+            dn[i] = f"d{i}"
+            lines.append(f"    d{i} = " + (f"s[{m1 + args[1]}]" if args[0] == "s" else f"p[1, {args[1]}]"))
+        elif i in rules:
+            terms = rules[i]
+            if len(terms) == 1 and terms[0][1] > 0 and terms[0][2] in (None, 1.0):
+                dn[i] = dn[terms[0][0].id]
+                continue
+            for _, _, f in terms:
+                if isinstance(f, Sym):
+                    value(f.id)
+            dn[i] = f"d{i}"
+            lines.append(f"    d{i} = " + "".join(_term(sign, f, dn[a.id], names, k == 0)
+                                                 for k, (a, sign, f) in enumerate(terms)))
+    body = ["def dual(t, s, p, out):", *lines]
+    body += [f"    out[{i}] = {_expr(graph, o, names)}" for i, o in enumerate(outputs)]
+    for i, o in enumerate(outputs):
+        d = dn.get(o.id, "0.0") if isinstance(o, Sym) else "0.0"
+        body.append(f"    out[{m1 + i}] = {d}")  # [x, q, S, S_q]: S at m1, S_q at m1 + n
+    return "\n".join(body)
+
+
+def _jvp_source(graph: _Graph, outputs: list, n: int, nf: int) -> str | None:
+    """Source of ``jvp(t, s, p, out)``: the values and the tangents of ``outputs`` in real
+    arithmetic, in the layout of the kernel's forward-sensitivity right-hand side.
+
+    Reads the state ``s[:n]``, the state tangent of direction ``j`` at ``s[n + nf + j n:]``,
+    the parameters ``p[0]`` and the parameter tangents of direction ``j`` ``p[1 + j]`` (``p``
+    is ``(1 + h, n_p)``); writes ``[x', q', S', S_q']``: the ``n + nf`` values, then ``n`` state
+    tangents per direction, then ``nf`` integrand tangents per direction. The values and every
+    chain-rule factor (cos(x) for d sin(x), 1 / b for d(a / b)) are computed once, the tangent
+    loop over the directions is products and sums. None where an op has no rule.
+    """
+    chain = _chain_rules(graph, outputs)
+    if chain is None:
+        return None
+    needed, live, rules = chain
     factors = [f for terms in rules.values() for _, _, f in terms if isinstance(f, Sym)]
     m1 = n + nf
     lines, names = _emit(graph, list(outputs) + factors, leaf=_jvp_leaf)
@@ -414,10 +480,10 @@ class TracedModel:
         jvp: a function returning :attr:`jvp_source`, called on first use (None: no jvp).
     """
 
-    def __init__(self, source: str, keys: list[str], n: int, nf: int, jvp=None) -> None:
+    def __init__(self, source: str, keys: list[str], n: int, nf: int, jvp=None, dual=None) -> None:
         self.source, self.keys, self.n, self.nf = source, keys, n, nf
         self.digest = hashlib.sha1(source.encode()).hexdigest()
-        self._jvp = jvp
+        self._jvp, self._dual = jvp, dual
 
     @functools.cached_property
     def jvp_source(self) -> str | None:
@@ -425,6 +491,12 @@ class TracedModel:
         real arithmetic (None where the model uses an op without a derivative rule, or no graph
         was given). Generated on first use: value-only solves never pay for it."""
         return self._jvp() if self._jvp is not None else None
+
+    @functools.cached_property
+    def dual_source(self) -> str | None:
+        """Source of ``dual(t, s, p, out)``: ``jvp`` for one direction in one pass
+        (:func:`_dual_source`), for members that carry one direction each."""
+        return self._dual() if self._dual is not None else None
 
     def pack(self, p: Mapping[str, torch.Tensor], B: int) -> torch.Tensor:
         """``(B, len(keys))`` parameter array for ``B`` members (0-d values are broadcast)."""
@@ -476,4 +548,5 @@ def trace(system, criterion, p: Mapping[str, torch.Tensor]) -> TracedModel:
         body += vlines
         body.append("    return " + " and ".join(f"({_expr(g, o, vnames)})" for o in okl))
     source = "import numpy as np\n\n\n" + "\n".join(body) + "\n"
-    return TracedModel(source, keys, n, nf, jvp=lambda: _jvp_source(g, outs, n, nf))
+    return TracedModel(source, keys, n, nf, jvp=lambda: _jvp_source(g, outs, n, nf),
+                       dual=lambda: _dual_source(g, outs, n, nf))
