@@ -370,6 +370,27 @@ def _chain_rules(graph: _Graph, outputs: list):
     return needed, live, rules
 
 
+def _tangent(graph: _Graph, i: int, live: set[int], rules: dict, dn: dict[int, str], names: dict[int, str],
+             leaf_tangent) -> str | None:
+    """The expression node ``i``'s tangent ``d{i}`` is assigned (``leaf_tangent(name, index)``
+    reads a leaf's), recording its name in ``dn``; None where it has none or shares its
+    argument's (``x + c``, ``x ** 1``)."""
+    op, args = graph.nodes[i]
+    if op == "leaf":
+        if i not in live:
+            return None
+        dn[i] = f"d{i}"
+        return leaf_tangent(*args)
+    if i not in rules:
+        return None
+    terms = rules[i]
+    if len(terms) == 1 and terms[0][1] > 0 and terms[0][2] in (None, 1.0):
+        dn[i] = dn[terms[0][0].id]  # x + c, x ** 1: the same tangent
+        return None
+    dn[i] = f"d{i}"
+    return "".join(_term(sign, f, dn[a.id], names, k == 0) for k, (a, sign, f) in enumerate(terms))
+
+
 def _dual_source(graph: _Graph, outputs: list, n: int, nf: int) -> str | None:
     """Source of ``dual(t, s, p, out)``: :func:`_jvp_source`'s function for one direction
     (``p`` is ``(2, n_p)``), emitted in one pass, each node's tangent right after its value
@@ -397,21 +418,13 @@ def _dual_source(graph: _Graph, outputs: list, n: int, nf: int) -> str | None:
     dn: dict[int, str] = {}
     for i in needed:
         value(i)
-        op, args = graph.nodes[i]
-        if op == "leaf" and i in live:
-            dn[i] = f"d{i}"
-            lines.append(f"    d{i} = " + (f"s[{m1 + args[1]}]" if args[0] == "s" else f"p[1, {args[1]}]"))
-        elif i in rules:
-            terms = rules[i]
-            if len(terms) == 1 and terms[0][1] > 0 and terms[0][2] in (None, 1.0):
-                dn[i] = dn[terms[0][0].id]
-                continue
-            for _, _, f in terms:
-                if isinstance(f, Sym):
-                    value(f.id)
-            dn[i] = f"d{i}"
-            lines.append(f"    d{i} = " + "".join(_term(sign, f, dn[a.id], names, k == 0)
-                                                 for k, (a, sign, f) in enumerate(terms)))
+        for _, _, f in rules.get(i, ()):
+            if isinstance(f, Sym):
+                value(f.id)
+        rhs = _tangent(graph, i, live, rules, dn, names,
+                       lambda name, k: f"s[{m1 + k}]" if name == "s" else f"p[1, {k}]")
+        if rhs is not None:
+            lines.append(f"    d{i} = {rhs}")
     body = ["def dual(t, s, p, out):", *lines]
     body += [f"    out[{i}] = {_expr(graph, o, names)}" for i, o in enumerate(outputs)]
     for i, o in enumerate(outputs):
@@ -443,17 +456,9 @@ def _jvp_source(graph: _Graph, outputs: list, n: int, nf: int) -> str | None:
     body += ["    for j in range(h):", f"        js = {m1} + j * {n}", f"        jq = {m1} + h * {n} + j * {nf}"]
     dn: dict[int, str] = {}
     for i in needed:
-        op, args = graph.nodes[i]
-        if op == "leaf" and i in live:
-            dn[i] = f"d{i}"
-            body.append(f"        d{i} = " + (f"s[js + {args[1]}]" if args[0] == "s" else f"p[1 + j, {args[1]}]"))
-        elif i in rules:
-            terms = rules[i]
-            if len(terms) == 1 and terms[0][1] > 0 and terms[0][2] in (None, 1.0):
-                dn[i] = dn[terms[0][0].id]  # x + c, x ** 1: the same tangent
-                continue
-            rhs = "".join(_term(sign, f, dn[a.id], names, k == 0) for k, (a, sign, f) in enumerate(terms))
-            dn[i] = f"d{i}"
+        rhs = _tangent(graph, i, live, rules, dn, names,
+                       lambda name, k: f"s[js + {k}]" if name == "s" else f"p[1 + j, {k}]")
+        if rhs is not None:
             body.append(f"        d{i} = {rhs}")
     for i, o in enumerate(outputs):
         d = dn.get(o.id, "0.0") if isinstance(o, Sym) else "0.0"
