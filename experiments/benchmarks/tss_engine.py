@@ -7,12 +7,16 @@ law (29) on, criterion (30)) is simulated
    took before the right-hand side traced) and on the compiled backend (the same ``rhs``, traced
    and compiled by numba, :mod:`tsopt.integrate.compiled`); both are compared with a tight run
    (rtol 1e-12) on the payload depth over the whole horizon;
-2. with psi's gradient with respect to (k1, k2) by forward sensitivities on the compiled backend;
+2. with psi's gradient with respect to (k1, k2) by forward sensitivities on the compiled backend:
+   the default (tangents in the error norm) and ``solver.control_tangents=false`` with both
+   directions in one solve and with one thread per direction (wall and CPU time);
 3. as a batch of designs (a CMA-ES population);
 4. for n = 10, 20, 50, 100: cost per simulated second, evaluations per simulated second, cost
-   per right-hand-side evaluation, and the largest step the stability limit allows;
+   per right-hand-side evaluation, and the same for ``--stiff`` (default Radau) on the compiled
+   right-hand side (``tsopt.integrate.stiff``);
 5. with scipy's implicit methods (Radau, BDF, LSODA) on the numpy right-hand side with the
-   Jacobian's sparsity pattern, over a shorter horizon, against scipy DOP853 on the same horizon.
+   Jacobian's sparsity pattern, over a shorter horizon, against scipy DOP853 on the same horizon,
+   then DOP853, BDF and Radau on the compiled right-hand side with their payload-depth error.
 
 Every row is a ratio of times measured in this run (median of ``--repeats``; rounds interleaved).
 The compiled kernels are built before timing (the first build of a tether kernel takes ~30 s at
@@ -20,7 +24,7 @@ n = 20, ~1 min at n = 50, a few minutes at n = 100; cached on disk afterwards).
 
 Usage:
     PYTHONPATH=. python experiments/benchmarks/tss_engine.py [--repeats 3] [--n 20] [--ns 10 20 50 100]
-        [--t-end 800] [--batch 16] [--implicit-t-end 100] [--skip-implicit]
+        [--t-end 800] [--batch 16] [--implicit-t-end 100] [--skip-implicit] [--stiff Radau|BDF|none]
 """
 
 from __future__ import annotations
