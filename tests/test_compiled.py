@@ -482,9 +482,9 @@ def test_implicit_path_reports_a_non_finite_member():
 @pytest.mark.parametrize("name", ["pendulum", "tmd", "tether"])
 def test_one_pass_tangents_equal_jvp_bit_for_bit(name):
     """``dual`` (one direction, each tangent right after its value) is ``jvp``'s statements in
-    another order: the same values and tangents to the last bit."""
-    import numba
-
+    another order: the same values and tangents to the last bit (the kernel modules' own
+    functions, from the disk cache the solves use)."""
+    from tsopt.integrate import compiled
     from tsopt.integrate.backends import _trace_cached
     from tsopt.systems.tss import TetheredSatelliteSystem
     from tsopt.systems.tss.criteria import TSSEnergyCriterion
@@ -498,10 +498,8 @@ def test_one_pass_tangents_equal_jvp_bit_for_bit(name):
         traced = _trace_cached(system, crit, p)
         x0 = torch.cat([system.initial_state(p).reshape(-1), torch.zeros(traced.nf, **F64)]).numpy()
         prow = traced.pack(p, 1)[0].numpy()
-    ns = {"np": np}
-    exec(traced.jvp_source, ns)
-    exec(traced.dual_source, ns)
-    jvp, dual = (numba.njit(error_model="numpy")(ns[k]) for k in ("jvp", "dual"))
+    jvp = compiled.functions(traced).jvp
+    dual = compiled._load(traced, "dual")[0].dual
     rng = np.random.default_rng(0)
     for _ in range(3):
         y = np.concatenate([x0 * (1 + 1e-2 * rng.standard_normal(x0.shape)), rng.standard_normal(x0.shape)])
