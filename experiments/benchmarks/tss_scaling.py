@@ -1,0 +1,203 @@
+"""Why the tether's cost per simulated second is not linear in n (issue 11, section 1's last target).
+
+The cost of one solve is (steps) x (evaluations per step) x (cost per evaluation). The cost per
+evaluation grows ~linearly in n (``tss_engine.py``, section 4). This script measures the other
+factor, the steps, and what sets them, for n = 10, 20, 50, 100 on the model of the Table 2 study
+(``tss_engine.MODEL``: deorbit back-swing, law (29), criterion (30); rtol 1e-8, atol 1e-6):
+
+1. the spectrum of the model linearized about stationkeeping (:mod:`tsopt.systems.tss.linear`):
+   the fastest decay rate ``max |Re lambda|`` (the damped top mode of the chain, which holds an
+   explicit method's step at its stability limit) and the highest frequency of the lightly
+   damped modes (damping ratio < 0.1: the undamped transverse string modes, which an accurate
+   method of any kind must follow where they are excited);
+2. one solve with the compiled DOP853: evaluations, the mean step ``12 T / nfev`` (DOP853 takes
+   12 evaluations per step) and that step times ``max |Re lambda|``, which stays at DOP853's
+   stability boundary on the negative real axis (~6) where the step is held by that mode;
+3. one solve with each of scipy's A-stable implicit methods (Radau, BDF) on the compiled
+   right-hand side and its exact sparse Jacobian (``solver.method=Radau|BDF``,
+   :mod:`tsopt.integrate.stiff`): no stability limit, so their step count is the one the
+   accuracy asks for; steps, evaluations, Jacobians, LU factorizations;
+4. optionally (``--atols``), the implicit methods again at looser atol, with their payload depth
+   against the DOP853 solve (itself within 1e-8 m of an rtol 1e-12 run at n = 20): how much of
+   the step count the tolerance on small motions buys.
+
+Writes ``--out``/tss_scaling.json and tss_scaling.png (steps and cost per simulated second
+against n, with the n^1 line that a linear cost would follow).
+
+Usage:
+    PYTHONPATH=. python experiments/benchmarks/tss_scaling.py [--ns 10 20 50 100] [--t-end 800]
+        [--methods Radau BDF] [--atols 1e-4] [--out experiments/benchmarks/tss_scaling]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.integrate
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from tss_engine import ATOL, MODEL, RTOL, depth, load  # noqa: E402 - the sibling benchmark's model and helpers
+
+from tsopt.integrate import Solver, backends, simulate  # noqa: E402
+from tsopt.systems.tss import TetheredSatelliteSystem  # noqa: E402
+from tsopt.systems.tss.criteria import TSSEnergyCriterion  # noqa: E402
+from tsopt.systems.tss.linear import linearize, modes  # noqa: E402
+from tsopt.tracking import provenance  # noqa: E402
+
+#: damping ratio below which a mode counts as lightly damped
+LIGHT = 0.1
+
+
+@contextlib.contextmanager
+def counting_steps(stats: dict):
+    """Count the steps of scipy's Radau/BDF inside ``simulate`` (``solve_ivp`` takes a solver
+    class for ``method``; tsopt passes the name, so the names are swapped for counting
+    subclasses while the block runs) and keep ``solve_ivp``'s nfev, njev, nlu in ``stats``."""
+    def counting(base):
+        class Counting(base):
+            def _step_impl(self):
+                stats["steps"] = stats.get("steps", 0) + 1
+                return super()._step_impl()
+        return Counting
+
+    classes = {"Radau": counting(scipy.integrate.Radau), "BDF": counting(scipy.integrate.BDF)}
+    original = backends.solve_ivp
+
+    def solve_ivp(*args, **kw):
+        kw["method"] = classes.get(kw.get("method"), kw.get("method"))
+        sol = original(*args, **kw)
+        for k in ("nfev", "njev", "nlu"):
+            stats[k] = stats.get(k, 0) + int(getattr(sol, k))
+        return sol
+
+    backends.solve_ivp = solve_ivp
+    try:
+        yield stats
+    finally:
+        backends.solve_ivp = original
+
+
+def spectrum(system) -> dict:
+    """The linearized model's fastest decay rate and its lightly damped modes (``LIGHT``)."""
+    J = linearize(system)[0]
+    lam = np.linalg.eigvals(J)
+    light = [e for e in modes(system)["all"] if e["damping"] < LIGHT * np.hypot(e["damping"], e["omega"])]
+    kinds: dict[str, list[float]] = {}
+    for e in light:
+        kinds.setdefault(e["kind"], []).append(e["omega"])
+    return {"max_decay_rate": float(-lam.real.min()), "max_light_omega": max(e["omega"] for e in light),
+            "n_light": len(light), "light_by_kind": {k: {"count": len(v), "max_omega": max(v)} for k, v in kinds.items()}}
+
+
+def one_n(n: int, a) -> dict:
+    s = TetheredSatelliteSystem(n=n, t_end=a.t_end, **MODEL)
+    c = TSSEnergyCriterion()
+    grid = np.linspace(0.0, a.t_end, 401)
+    row = {"n": n, "spectrum": spectrum(s)}
+    sp = row["spectrum"]
+    dop = Solver("numba", "DOP853", RTOL, ATOL)
+    simulate(s, c, t_eval=[0.0, 1.0], solver=dop)  # build (or load) the kernel before timing
+    t0 = time.perf_counter()
+    tr = simulate(s, c, t_eval=grid, solver=dop)
+    w = time.perf_counter() - t0
+    nfev = int(tr.nfev)
+    h = 12.0 * a.t_end / nfev
+    row["DOP853"] = {"wall_s": w, "ms_per_sim_s": 1e3 * w / a.t_end, "nfev": nfev, "steps": nfev / 12.0,
+                     "mean_step_s": h, "step_x_rate": h * sp["max_decay_rate"], "psi": float(tr.psi[0])}
+    d_ref = depth(s, tr.x[:, 0].numpy())
+    kinds = ", ".join(f"{k} {v['count']}" for k, v in sp["light_by_kind"].items())
+    print(f"\n n = {n} ({load()}): max |Re lambda| {sp['max_decay_rate']:.3g} 1/s, {sp['n_light']} lightly damped modes "
+          f"up to {sp['max_light_omega']:.3g} rad/s ({kinds})")
+    print(f"   DOP853            {w:8.3f} s  {row['DOP853']['ms_per_sim_s']:8.3f} ms/sim s  nfev {nfev:8d}  mean step "
+          f"{h:.4f} s  step x max|Re lambda| {row['DOP853']['step_x_rate']:.2f}")
+    for method in a.methods:
+        for atol in (ATOL, *a.atols):
+            sol = Solver("numba", method, RTOL, atol)
+            simulate(s, c, t_eval=[0.0, 1.0], solver=sol)  # build
+            with counting_steps({}) as st:
+                t0 = time.perf_counter()
+                tr = simulate(s, c, t_eval=grid, solver=sol)
+                w = time.perf_counter() - t0
+            err = float(np.abs(depth(s, tr.x[:, 0].numpy()) - d_ref).max())
+            key = method if atol == ATOL else f"{method} atol={atol:g}"
+            row[key] = {"wall_s": w, "ms_per_sim_s": 1e3 * w / a.t_end, "atol": atol, **st,
+                        "mean_step_s": a.t_end / max(st.get("steps", 0), 1), "depth_vs_DOP853_m": err,
+                        "psi": float(tr.psi[0]), "failed": bool(tr.failed.any())}
+            print(f"   {key:17s} {w:8.3f} s  {row[key]['ms_per_sim_s']:8.3f} ms/sim s  steps {st.get('steps', 0):6d}  "
+                  f"nfev {st.get('nfev', 0):7d}  njev {st.get('njev', 0):5d}  nlu {st.get('nlu', 0):5d}  "
+                  f"max |depth - DOP853| {err:.1e} m")
+    return row
+
+
+def summary(rows: list[dict], methods) -> list[str]:
+    r0, r1 = rows[0], rows[-1]
+    k = r1["n"] / r0["n"]
+    lines = [f"n {r0['n']} -> {r1['n']} (x{k:g}): a linear cost per simulated second would grow x{k:g}"]
+    for m in ("DOP853", *methods):
+        if m in r0 and m in r1:
+            lines.append(f"  {m:7s} steps x{r1[m]['steps'] / r0[m]['steps']:.2f}, cost per simulated second "
+                         f"x{r1[m]['ms_per_sim_s'] / r0[m]['ms_per_sim_s']:.1f}")
+    lines.append(f"  max |Re lambda| x{r1['spectrum']['max_decay_rate'] / r0['spectrum']['max_decay_rate']:.1f}, "
+                 f"highest lightly damped frequency x{r1['spectrum']['max_light_omega'] / r0['spectrum']['max_light_omega']:.1f}")
+    return lines
+
+
+def figure(rows: list[dict], methods, t_end: float, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ns = np.array([r["n"] for r in rows], dtype=float)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    for m, style in zip(("DOP853", *methods), ("o-", "s-", "^-")):
+        if all(m in r for r in rows):
+            ax1.loglog(ns, [r[m]["steps"] for r in rows], style, label=m)
+            ax2.loglog(ns, [r[m]["ms_per_sim_s"] for r in rows], style, label=m)
+    rate = np.array([r["spectrum"]["max_decay_rate"] for r in rows])
+    ax1.loglog(ns, t_end * rate / 6.3, "k:", label="T max|Re lambda| / 6.3 (DOP853's stability limit)")
+    ax1.set_xlabel("particles n")
+    ax1.set_ylabel("steps over the horizon")
+    ax1.set_title("steps")
+    ax1.legend(fontsize=7)
+    base = rows[0]["DOP853"]["ms_per_sim_s"]
+    ax2.loglog(ns, base * ns / ns[0], "k--", label="linear in n (from DOP853 at the first n)")
+    ax2.set_xlabel("particles n")
+    ax2.set_ylabel("ms per simulated second")
+    ax2.set_title("cost")
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--ns", type=int, nargs="+", default=[10, 20, 50, 100])
+    ap.add_argument("--t-end", type=float, default=800.0)
+    ap.add_argument("--methods", nargs="*", default=["Radau", "BDF"], choices=["Radau", "BDF"])
+    ap.add_argument("--atols", type=float, nargs="*", default=[], help="looser atols to run the implicit methods at too")
+    ap.add_argument("--out", default="experiments/benchmarks/tss_scaling")
+    a = ap.parse_args(argv)
+    prov = provenance()
+    print(f"tether steps against n: rtol {RTOL:g}, atol {ATOL:g}, {a.t_end:g} s; {load()}")
+    rows = [one_n(n, a) for n in a.ns]
+    lines = summary(rows, a.methods) if len(rows) > 1 else []
+    print("\n" + "\n".join(lines))
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    record = {"provenance": prov, "rtol": RTOL, "atol": ATOL, "t_end": a.t_end, "rows": rows, "summary": lines, "load_end": load()}
+    (out / "tss_scaling.json").write_text(json.dumps(record, indent=1))
+    figure(rows, a.methods, a.t_end, out / "tss_scaling.png")
+    print(f"\nwrote {out / 'tss_scaling.json'} and {out / 'tss_scaling.png'} ({load()})")
+    return record
+
+
+if __name__ == "__main__":
+    main()
