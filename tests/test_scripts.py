@@ -158,6 +158,36 @@ def test_tss_engine_tiny(capsys):
     assert "value + gradient (k1, k2)" in out and "Jacobian sparsity" in out and "one thread per direction" in out
 
 
+def test_tss_scaling_tiny(tmp_path, capsys):
+    rec = load("experiments/benchmarks/tss_scaling.py").main(
+        ["--ns", "3", "--t-end", "20", "--atols", "1e-4", "--out", str(tmp_path)])
+    assert (tmp_path / "tss_scaling.png").stat().st_size > 0
+    assert json.loads((tmp_path / "tss_scaling.json").read_text())["provenance"]["git"]["commit"]
+    (row,) = rec["rows"]
+    dop = row["DOP853"]
+    assert row["n"] == 3 and dop["nfev"] > 0
+    # no explicit step can pass DOP853's stability boundary on the negative real axis (~6)
+    assert 0 < dop["step_x_rate"] < 6.6, dop
+    sp = row["spectrum"]
+    assert sp["light_by_kind"]["transversal_in_plane"]["count"] == 3  # one string mode per particle and plane
+    assert sp["max_decay_rate"] > 0 and sp["max_light_omega"] > 0
+    for m in ("Radau", "BDF"):
+        r = row[m]
+        assert not r["failed"] and r["steps"] > 0 and r["njev"] > 0 and r["nlu"] > 0, r
+        # the implicit methods integrate the same model: same psi and payload depth as DOP853
+        assert abs(r["psi"] / dop["psi"] - 1) < 1e-6, (m, r["psi"], dop["psi"])
+        assert r["depth_vs_DOP853_m"] < 1e-5, r
+        assert row[f"{m} atol=0.0001"]["steps"] < r["steps"]  # the tolerance on small motions costs steps
+    assert "step x max|Re lambda|" in capsys.readouterr().out
+    # the matched-error step count: steps ~ error^-1/2 between (1000, 1e-4) and (100, 1e-2)
+    matched = load("experiments/benchmarks/tss_scaling.py").matched_steps
+    synthetic = {"Radau": {"steps": 1000, "depth_vs_DOP853_m": 1e-4}, "Radau atol=0.01": {"steps": 100, "depth_vs_DOP853_m": 1e-2}}
+    assert matched(synthetic, "Radau", 1e-3) == pytest.approx(1000 / 10**0.5, rel=1e-12)
+    assert matched(synthetic, "Radau", 1e-6) is None  # not 100x outside the measured errors
+    synthetic["Radau atol=0.01"]["depth_vs_DOP853_m"] = 1e-5  # a looser tolerance that got more accurate
+    assert matched(synthetic, "Radau", 1e-4) is None and matched(synthetic, "BDF", 1e-4) is None
+
+
 def test_tss_longitudinal_scan_tiny(tmp_path):
     rec = load("experiments/tss/longitudinal_scan.py").main(
         ["--out", str(tmp_path), "--n", "3", "--t-end", "20", "--grid", "3", "2", "--variants", "default", "rest"])

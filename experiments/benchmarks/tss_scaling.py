@@ -19,7 +19,9 @@ factor, the steps, and what sets them, for n = 10, 20, 50, 100 on the model of t
    accuracy asks for; steps, evaluations, Jacobians, LU factorizations;
 4. optionally (``--atols``), the implicit methods again at looser atol, with their payload depth
    against the DOP853 solve (itself within 1e-8 m of an rtol 1e-12 run at n = 20): how much of
-   the step count the tolerance on small motions buys.
+   the step count the tolerance on small motions buys, and (summary) the steps each would take
+   for one payload-depth error (``--match-depth``) at every n, interpolated log-log between the
+   two tolerances, since equal tolerances give different errors at different n.
 
 Writes ``--out``/tss_scaling.json and tss_scaling.png (steps and cost per simulated second
 against n, with the n^1 line that a linear cost would follow).
@@ -135,7 +137,7 @@ def one_n(n: int, a) -> dict:
     return row
 
 
-def summary(rows: list[dict], methods) -> list[str]:
+def summary(rows: list[dict], methods, match: float) -> list[str]:
     r0, r1 = rows[0], rows[-1]
     k = r1["n"] / r0["n"]
     lines = [f"n {r0['n']} -> {r1['n']} (x{k:g}): a linear cost per simulated second would grow x{k:g}"]
@@ -143,9 +145,34 @@ def summary(rows: list[dict], methods) -> list[str]:
         if m in r0 and m in r1:
             lines.append(f"  {m:7s} steps x{r1[m]['steps'] / r0[m]['steps']:.2f}, cost per simulated second "
                          f"x{r1[m]['ms_per_sim_s'] / r0[m]['ms_per_sim_s']:.1f}")
+    string = [r["spectrum"]["light_by_kind"]["transversal_in_plane"]["max_omega"] for r in (r0, r1)]
     lines.append(f"  max |Re lambda| x{r1['spectrum']['max_decay_rate'] / r0['spectrum']['max_decay_rate']:.1f}, "
-                 f"highest lightly damped frequency x{r1['spectrum']['max_light_omega'] / r0['spectrum']['max_light_omega']:.1f}")
+                 f"highest transverse string mode x{string[1] / string[0]:.1f} ({string[0]:.3g} -> {string[1]:.3g} rad/s)")
+    for m in methods:
+        at = [matched_steps(r, m, match) for r in rows]
+        if any(f"{m} atol=" in k for k in r0):
+            ratio = f"; x{at[-1] / at[0]:.2f}" if at[0] and at[-1] else ""
+            lines.append(f"  {m:7s} steps for a payload-depth error of {match:g} m (log-log between the two atols): "
+                         + ", ".join(f"n={r['n']}: " + ("n/a" if v is None else f"{v:.0f}") for r, v in zip(rows, at))
+                         + ratio)
     return lines
+
+
+def matched_steps(row: dict, method: str, err: float) -> float | None:
+    """Steps ``method`` would take for a payload-depth error ``err``, interpolated log-log
+    between its run at the default atol and its first looser one (None without a looser run,
+    where the error did not grow as the tolerance was loosened, or where ``err`` lies more than
+    10x outside the two measured errors)."""
+    loose = [k for k in row if k.startswith(f"{method} atol=")]
+    if method not in row or not loose:
+        return None
+    (s0, e0), (s1, e1) = ((row[k]["steps"], row[k]["depth_vs_DOP853_m"]) for k in (method, loose[0]))
+    if not (0 < s1 < s0 and 0 < e0 < e1):  # n/a where the looser atol did not give fewer steps and a larger error
+        return None
+    if not e0 / 10 <= err <= e1 * 10:  # no extrapolation far outside the measured errors
+        return None
+    slope = np.log(s1 / s0) / np.log(e1 / e0)  # d log(steps) / d log(error), < 0
+    return float(s0 * (err / e0) ** slope)
 
 
 def figure(rows: list[dict], methods, t_end: float, path: Path) -> None:
@@ -183,12 +210,14 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--t-end", type=float, default=800.0)
     ap.add_argument("--methods", nargs="*", default=["Radau", "BDF"], choices=["Radau", "BDF"])
     ap.add_argument("--atols", type=float, nargs="*", default=[], help="looser atols to run the implicit methods at too")
+    ap.add_argument("--match-depth", type=float, default=1e-3,
+                    help="payload-depth error (m) at which the summary compares the implicit methods' steps (needs --atols)")
     ap.add_argument("--out", default="experiments/benchmarks/tss_scaling")
     a = ap.parse_args(argv)
     prov = provenance()
     print(f"tether steps against n: rtol {RTOL:g}, atol {ATOL:g}, {a.t_end:g} s; {load()}")
     rows = [one_n(n, a) for n in a.ns]
-    lines = summary(rows, a.methods) if len(rows) > 1 else []
+    lines = summary(rows, a.methods, a.match_depth) if len(rows) > 1 else []
     print("\n" + "\n".join(lines))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
