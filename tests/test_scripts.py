@@ -178,6 +178,8 @@ def test_tss_scaling_tiny(tmp_path, capsys):
         assert abs(r["psi"] / dop["psi"] - 1) < 1e-6, (m, r["psi"], dop["psi"])
         assert r["depth_vs_DOP853_m"] < 1e-5, r
         assert row[f"{m} atol=0.0001"]["steps"] < r["steps"]  # the tolerance on small motions costs steps
+    j = row["jacobian"]  # the chain's Jacobian is banded after a reverse Cuthill-McKee ordering
+    assert j["n_state"] == 48 and j["nnz"] < j["n_state"] ** 2 / 4 and j["rcm_band_below"] + j["rcm_band_above"] < j["n_state"]
     assert "step x max|Re lambda|" in capsys.readouterr().out
     # the matched-error step count: steps ~ error^-1/2 between (1000, 1e-4) and (100, 1e-2)
     matched = load("experiments/benchmarks/tss_scaling.py").matched_steps

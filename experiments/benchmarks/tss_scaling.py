@@ -42,11 +42,13 @@ from pathlib import Path
 
 import numpy as np
 import scipy.integrate
+import scipy.sparse
+from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from tss_engine import ATOL, MODEL, RTOL, depth, load  # noqa: E402 - the sibling benchmark's model and helpers
 
-from tsopt.integrate import Solver, backends, simulate  # noqa: E402
+from tsopt.integrate import Solver, backends, simulate, stiff  # noqa: E402
 from tsopt.systems.tss import TetheredSatelliteSystem  # noqa: E402
 from tsopt.systems.tss.criteria import TSSEnergyCriterion  # noqa: E402
 from tsopt.systems.tss.linear import linearize, modes  # noqa: E402
@@ -97,6 +99,21 @@ def spectrum(system) -> dict:
             "n_light": len(light), "light_by_kind": {k: {"count": len(v), "max_omega": max(v)} for k, v in kinds.items()}}
 
 
+def jacobian_structure(n_state: int) -> dict:
+    """The pattern of d f / d x that the implicit path found for the model of ``n_state`` states
+    (:mod:`tsopt.integrate.stiff`), its column colors, and its bandwidths (below, above the
+    diagonal) after a reverse Cuthill-McKee ordering: what a banded LU would cost per step."""
+    model = next(m for m in stiff._MODELS.values() if m.n == n_state and m.rows is not None)
+    keep = model.cols < n_state
+    rows, cols = model.rows[keep], model.cols[keep]
+    inside = rows < n_state  # the state block (the criterion's rows are a border, solved after it)
+    A = scipy.sparse.csr_matrix((np.ones(int(inside.sum())), (rows[inside], cols[inside])), shape=(n_state, n_state))
+    perm = reverse_cuthill_mckee(scipy.sparse.csr_matrix(A + A.T), symmetric_mode=True)
+    r, c = A[perm][:, perm].nonzero()
+    return {"n_state": n_state, "nnz": int(A.nnz), "colors": int(model.color.max()) + 1,
+            "rcm_band_below": int((r - c).max()), "rcm_band_above": int((c - r).max())}
+
+
 def one_n(n: int, a) -> dict:
     s = TetheredSatelliteSystem(n=n, t_end=a.t_end, **MODEL)
     c = TSSEnergyCriterion()
@@ -128,12 +145,18 @@ def one_n(n: int, a) -> dict:
                 w = time.perf_counter() - t0
             err = float(np.abs(depth(s, tr.x[:, 0].numpy()) - d_ref).max())
             key = method if atol == ATOL else f"{method} atol={atol:g}"
+            if "jacobian" not in row:
+                row["jacobian"] = jacobian_structure(s.n_state)
             row[key] = {"wall_s": w, "ms_per_sim_s": 1e3 * w / a.t_end, "atol": atol, **st,
                         "mean_step_s": a.t_end / max(st.get("steps", 0), 1), "depth_vs_DOP853_m": err,
                         "psi": float(tr.psi[0]), "failed": bool(tr.failed.any())}
             print(f"   {key:17s} {w:8.3f} s  {row[key]['ms_per_sim_s']:8.3f} ms/sim s  steps {st.get('steps', 0):6d}  "
                   f"nfev {st.get('nfev', 0):7d}  njev {st.get('njev', 0):5d}  nlu {st.get('nlu', 0):5d}  "
                   f"max |depth - DOP853| {err:.1e} m")
+    if "jacobian" in row:
+        j = row["jacobian"]
+        print(f"   Jacobian: {j['n_state']} states, {j['nnz']} nonzeros, {j['colors']} colors; bandwidth after reverse "
+              f"Cuthill-McKee {j['rcm_band_below']} below, {j['rcm_band_above']} above the diagonal")
     return row
 
 
