@@ -437,8 +437,11 @@ def test_implicit_methods_on_the_compiled_rhs_agree_with_scipy(pendulum, solver)
 
 
 def test_the_implicit_path_jacobian_is_exact_and_sparse():
-    """The colored forward-mode Jacobian equals the dense one entry for entry, with fewer
-    directions than states (27 for 48 at n = 3: the two rigid bodies are dense blocks)."""
+    """The colored forward-mode Jacobian equals the dense one entry for entry in the state rows,
+    with far fewer directions than states (24 for 48 here; 25 at n = 3 and at n = 20 for the Table 2
+    model, tss_scaling.py: the chain's band, the two rigid bodies being dense blocks); the
+    criterion's dense rows F_x are left zero (with them every position column would conflict:
+    29 colors at n = 3, 77 at n = 20)."""
     from tsopt.integrate.backends import _trace_cached
     from tsopt.integrate.stiff import model
     from tsopt.systems.tss import TetheredSatelliteSystem
@@ -456,8 +459,11 @@ def test_the_implicit_path_jacobian_is_exact_and_sparse():
     m.prepare(0.0, y0, prow)
     y = y0 * 1.01
     dense = m.dense_jacobian(1.0, y, prow)
-    np.testing.assert_array_equal(m.jacobian(1.0, y, prow).toarray(), dense)
-    assert m.directions.shape[0] < traced.n and len(m.rows) < 0.5 * traced.n**2  # colored, sparse
+    J = m.jacobian(1.0, y, prow).toarray()
+    n = traced.n
+    np.testing.assert_array_equal(J[:n], dense[:n])
+    assert not J[n:].any() and dense[n:, :n].any()  # F_x exists, and is left out
+    assert m.directions.shape[0] == 24 and len(m.rows) < 0.5 * traced.n**2  # colored, sparse
     # against central differences of the compiled rhs itself
     eps = 1e-6
     fd = np.empty_like(dense)

@@ -13,8 +13,10 @@ from us is a cheap right-hand side and a Jacobian, and both come from the traced
   differences group them). The pattern is taken from two dense Jacobians (at the start and at a
   perturbed start, so that an entry that vanishes by coincidence at the start is kept); an
   entry outside it at a later state would only slow Newton, not change the solution, which
-  scipy's error control sets. The matrix goes to scipy as CSC, so its LU is sparse (SuperLU)
-  and costs ~linearly in n for the chain's banded structure.
+  scipy's error control sets. The criterion's rows ``F_x`` are left out (zero): they are dense
+  and would defeat the coloring, and the criterion's integral feeds nothing back. The matrix
+  goes to scipy as CSC, so its LU is sparse (SuperLU) and costs ~linearly in n for the chain's
+  banded structure.
 
 Each batch member is solved alone with its own steps, as on the compiled DOP853. Forward
 sensitivities integrate ``[x, q, S, S_q]`` with the ``jvp`` right-hand side and the
@@ -77,14 +79,21 @@ class _Model:
         with np.errstate(all="ignore"):
             nz = (self.dense_jacobian(t, y0, prow) != 0) | (self.dense_jacobian(t, y1, prow) != 0)
         nz[:, self.n :] = False  # the q columns
+        # and the q rows: the criterion's F_x is dense (the tether's energies read every
+        # particle), so with it every pair of columns it reads would conflict (n_state / 2
+        # colors on the tether instead of at most the band's 33). q feeds nothing back, so
+        # Newton's converged stages, and so the solution, do not depend on it (scipy's own
+        # iteration is a simplified one anyway); its q rows are left zero.
+        nz[self.n :, :] = False
         self.rows, self.cols = np.nonzero(nz)
-        self.color = _color(nz[:, : self.n])
+        self.color = _color(nz[: self.n, : self.n])
         ncolor = int(self.color.max()) + 1 if self.n else 0
         self.directions = np.zeros((ncolor, self.n))
         self.directions[self.color, np.arange(self.n)] = 1.0
 
     def jacobian(self, t: float, y: np.ndarray, prow: np.ndarray) -> sp.csc_matrix:
-        """The exact sparse Jacobian at ``y``: one ``jvp`` call along the colored directions."""
+        """The sparse Jacobian at ``y``, exact in its state rows (zero in the criterion's rows):
+        one ``jvp`` call along the colored directions."""
         G = self._tangents(t, y, prow, self.directions)
         return sp.csc_matrix((G[self.color[self.cols], self.rows], (self.rows, self.cols)), shape=(self.m1, self.m1))
 
