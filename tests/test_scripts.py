@@ -176,17 +176,21 @@ def test_tss_scaling_tiny(tmp_path, capsys):
         assert not r["failed"] and r["steps"] > 0 and r["njev"] > 0 and r["nlu"] > 0, r
         # the implicit methods integrate the same model: same psi and payload depth as DOP853
         assert abs(r["psi"] / dop["psi"] - 1) < 1e-6, (m, r["psi"], dop["psi"])
-        assert r["depth_vs_DOP853_m"] < 1e-5, r
+        assert r["depth_vs_tight_m"] < 1e-5, r
         assert row[f"{m} atol=0.0001"]["steps"] < r["steps"]  # the tolerance on small motions costs steps
+    # the yardstick is sharp at n = 3, and the accurate implicit solve is far closer to it
+    assert row["reference_spread_m"] < 1e-9 and dop["depth_vs_tight_m"] < 1e-6
+    acc = row["Radau rtol=1e-10 atol=1e-08"]
+    assert acc["depth_vs_tight_m"] < 0.1 * row["Radau"]["depth_vs_tight_m"] and acc["steps"] > row["Radau"]["steps"]
     j = row["jacobian"]  # the chain's Jacobian is banded after a reverse Cuthill-McKee ordering
     assert j["n_state"] == 48 and j["nnz"] < j["n_state"] ** 2 / 4 and j["rcm_band_below"] + j["rcm_band_above"] < j["n_state"]
     assert "step x max|Re lambda|" in capsys.readouterr().out
     # the matched-error step count: steps ~ error^-1/2 between (1000, 1e-4) and (100, 1e-2)
     matched = load("experiments/benchmarks/tss_scaling.py").matched_steps
-    synthetic = {"Radau": {"steps": 1000, "depth_vs_DOP853_m": 1e-4}, "Radau atol=0.01": {"steps": 100, "depth_vs_DOP853_m": 1e-2}}
+    synthetic = {"Radau": {"steps": 1000, "depth_vs_tight_m": 1e-4}, "Radau atol=0.01": {"steps": 100, "depth_vs_tight_m": 1e-2}}
     assert matched(synthetic, "Radau", 1e-3) == pytest.approx(1000 / 10**0.5, rel=1e-12)
     assert matched(synthetic, "Radau", 1e-6) is None  # not 100x outside the measured errors
-    synthetic["Radau atol=0.01"]["depth_vs_DOP853_m"] = 1e-5  # a looser tolerance that got more accurate
+    synthetic["Radau atol=0.01"]["depth_vs_tight_m"] = 1e-5  # a looser tolerance that got more accurate
     assert matched(synthetic, "Radau", 1e-4) is None and matched(synthetic, "BDF", 1e-4) is None
 
 

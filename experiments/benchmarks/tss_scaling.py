@@ -1,25 +1,31 @@
-"""Why the tether's cost per simulated second is not linear in n (issue 11, section 1's last target).
+"""The tether's cost per simulated second against n, and what sets the steps (issue 11, section 1's last target).
 
 The cost of one solve is (steps) x (evaluations per step) x (cost per evaluation). The cost per
 evaluation grows ~linearly in n (``tss_engine.py``, section 4). This script measures the other
 factor, the steps, and what sets them, for n = 10, 20, 50, 100 on the model of the Table 2 study
-(``tss_engine.MODEL``: deorbit back-swing, law (29), criterion (30); rtol 1e-8, atol 1e-6):
+(``tss_engine.MODEL``: deorbit back-swing, law (29), criterion (30); the experiments' rtol 1e-8,
+atol 1e-6):
 
-1. the spectrum of the model linearized about stationkeeping (:mod:`tsopt.systems.tss.linear`):
+1. the yardstick: DOP853 at rtol 1e-12 (atol 1e-10), and its own spread, the largest payload-depth
+   difference from a solve at rtol 1e-13; every solve below is compared with it on the payload
+   depth over the horizon;
+2. the spectrum of the model linearized about stationkeeping (:mod:`tsopt.systems.tss.linear`):
    the fastest decay rate ``max |Re lambda|`` (the damped top mode of the chain, which holds an
    explicit method's step at its stability limit) and the highest frequency of the lightly
-   damped modes (damping ratio < 0.1: the undamped transverse string modes, which an accurate
-   method of any kind must follow where they are excited);
-2. one solve with the compiled DOP853: evaluations, the mean step ``12 T / nfev`` (DOP853 takes
+   damped modes (damping ratio < 0.1; among them the undamped transverse string modes, n per
+   plane, which an accurate method of any kind must follow where they are excited);
+3. one solve with the compiled DOP853: evaluations, the mean step ``12 T / nfev`` (DOP853 takes
    12 evaluations per step) and that step times ``max |Re lambda|``, which stays at DOP853's
    stability boundary on the negative real axis (~6) where the step is held by that mode;
-3. one solve with each of scipy's A-stable implicit methods (Radau, BDF) on the compiled
-   right-hand side and its exact sparse Jacobian (``solver.method=Radau|BDF``,
+4. one solve with each of scipy's A-stable implicit methods (Radau, BDF) on the compiled
+   right-hand side and its sparse Jacobian (``solver.method=Radau|BDF``,
    :mod:`tsopt.integrate.stiff`): no stability limit, so their step count is the one the
    accuracy asks for; steps, evaluations, Jacobians, LU factorizations;
-4. optionally (``--atols``), the implicit methods again at looser atol, with their payload depth
-   against the DOP853 solve (itself within 1e-8 m of an rtol 1e-12 run at n = 20): how much of
-   the step count the tolerance on small motions buys, and (summary) the steps each would take
+5. the implicit methods of ``--accurate-methods`` (Radau) at the ``--accurate`` tolerances (rtol
+   1e-10, atol 1e-8), tight enough for the tests' 1e-5 m on the payload depth where the
+   yardstick itself is that sharp;
+6. optionally (``--atols``), the implicit methods again at looser atol: how much of the step
+   count the tolerance on small motions buys, and (summary) the steps each would take
    for one payload-depth error (``--match-depth``) at every n, interpolated log-log between the
    two tolerances, since equal tolerances give different errors at different n.
 
@@ -28,7 +34,8 @@ against n, with the n^1 line that a linear cost would follow).
 
 Usage:
     PYTHONPATH=. python experiments/benchmarks/tss_scaling.py [--ns 10 20 50 100] [--t-end 800]
-        [--methods Radau BDF] [--atols 1e-4] [--out experiments/benchmarks/tss_scaling]
+        [--methods Radau BDF] [--atols 1e-4] [--accurate 1e-10 1e-8] [--accurate-methods Radau]
+        [--out experiments/benchmarks/tss_scaling]
 """
 
 from __future__ import annotations
@@ -114,45 +121,57 @@ def jacobian_structure(n_state: int) -> dict:
             "rcm_band_below": int((r - c).max()), "rcm_band_above": int((c - r).max())}
 
 
+def timed_solve(s, c, grid, sol: Solver, stats: dict | None = None):
+    """``(wall seconds, trajectory)`` of one solve on ``grid`` (the kernel built before timing)."""
+    simulate(s, c, t_eval=[0.0, 1.0], solver=sol)
+    with counting_steps({} if stats is None else stats):
+        t0 = time.perf_counter()
+        tr = simulate(s, c, t_eval=grid, solver=sol)
+        return time.perf_counter() - t0, tr
+
+
 def one_n(n: int, a) -> dict:
     s = TetheredSatelliteSystem(n=n, t_end=a.t_end, **MODEL)
     c = TSSEnergyCriterion()
     grid = np.linspace(0.0, a.t_end, 401)
     row = {"n": n, "spectrum": spectrum(s)}
     sp = row["spectrum"]
-    dop = Solver("numba", "DOP853", RTOL, ATOL)
-    simulate(s, c, t_eval=[0.0, 1.0], solver=dop)  # build (or load) the kernel before timing
-    t0 = time.perf_counter()
-    tr = simulate(s, c, t_eval=grid, solver=dop)
-    w = time.perf_counter() - t0
+    # the yardstick: DOP853 at rtol 1e-12, and its own spread against rtol 1e-13 (the step
+    # budget raised: a tight solve at n = 100 takes ~0.7 million steps)
+    refs = [timed_solve(s, c, grid, Solver("numba", "DOP853", rt, at, max_steps=10_000_000))[1]
+            for rt, at in ((1e-12, 1e-10), (1e-13, 1e-11))]
+    if any(bool(r.failed.any()) for r in refs):
+        raise RuntimeError(f"n = {n}: the tight reference solve failed")
+    d_ref, d_tighter = (depth(s, r.x[:, 0].numpy()) for r in refs)
+    row["reference_spread_m"] = float(np.abs(d_tighter - d_ref).max())
+    kinds = ", ".join(f"{k} {v['count']}" for k, v in sp["light_by_kind"].items())
+    print(f"\n n = {n} ({load()}): max |Re lambda| {sp['max_decay_rate']:.3g} 1/s, {sp['n_light']} lightly damped modes "
+          f"up to {sp['max_light_omega']:.3g} rad/s ({kinds}); payload depth, rtol 1e-13 vs 1e-12: "
+          f"{row['reference_spread_m']:.1e} m")
+    w, tr = timed_solve(s, c, grid, Solver("numba", "DOP853", RTOL, ATOL))
     nfev = int(tr.nfev)
     h = 12.0 * a.t_end / nfev
     row["DOP853"] = {"wall_s": w, "ms_per_sim_s": 1e3 * w / a.t_end, "nfev": nfev, "steps": nfev / 12.0,
-                     "mean_step_s": h, "step_x_rate": h * sp["max_decay_rate"], "psi": float(tr.psi[0])}
-    d_ref = depth(s, tr.x[:, 0].numpy())
-    kinds = ", ".join(f"{k} {v['count']}" for k, v in sp["light_by_kind"].items())
-    print(f"\n n = {n} ({load()}): max |Re lambda| {sp['max_decay_rate']:.3g} 1/s, {sp['n_light']} lightly damped modes "
-          f"up to {sp['max_light_omega']:.3g} rad/s ({kinds})")
-    print(f"   DOP853            {w:8.3f} s  {row['DOP853']['ms_per_sim_s']:8.3f} ms/sim s  nfev {nfev:8d}  mean step "
-          f"{h:.4f} s  step x max|Re lambda| {row['DOP853']['step_x_rate']:.2f}")
-    for method in a.methods:
-        for atol in (ATOL, *a.atols):
-            sol = Solver("numba", method, RTOL, atol)
-            simulate(s, c, t_eval=[0.0, 1.0], solver=sol)  # build
-            with counting_steps({}) as st:
-                t0 = time.perf_counter()
-                tr = simulate(s, c, t_eval=grid, solver=sol)
-                w = time.perf_counter() - t0
-            err = float(np.abs(depth(s, tr.x[:, 0].numpy()) - d_ref).max())
-            key = method if atol == ATOL else f"{method} atol={atol:g}"
-            if "jacobian" not in row:
-                row["jacobian"] = jacobian_structure(s.n_state)
-            row[key] = {"wall_s": w, "ms_per_sim_s": 1e3 * w / a.t_end, "atol": atol, **st,
-                        "mean_step_s": a.t_end / max(st.get("steps", 0), 1), "depth_vs_DOP853_m": err,
-                        "psi": float(tr.psi[0]), "failed": bool(tr.failed.any())}
-            print(f"   {key:17s} {w:8.3f} s  {row[key]['ms_per_sim_s']:8.3f} ms/sim s  steps {st.get('steps', 0):6d}  "
-                  f"nfev {st.get('nfev', 0):7d}  njev {st.get('njev', 0):5d}  nlu {st.get('nlu', 0):5d}  "
-                  f"max |depth - DOP853| {err:.1e} m")
+                     "mean_step_s": h, "step_x_rate": h * sp["max_decay_rate"], "psi": float(tr.psi[0]),
+                     "depth_vs_tight_m": float(np.abs(depth(s, tr.x[:, 0].numpy()) - d_ref).max())}
+    print(f"   DOP853                      {w:8.3f} s  {row['DOP853']['ms_per_sim_s']:8.3f} ms/sim s  nfev {nfev:8d}  "
+          f"mean step {h:.4f} s  step x max|Re lambda| {row['DOP853']['step_x_rate']:.2f}  max |depth - tight| "
+          f"{row['DOP853']['depth_vs_tight_m']:.1e} m")
+    runs = [(m, RTOL, atol) for m in a.methods for atol in (ATOL, *a.atols)]
+    runs += [(m, a.accurate[0], a.accurate[1]) for m in a.accurate_methods]
+    for method, rtol, atol in runs:
+        w, tr = timed_solve(s, c, grid, Solver("numba", method, rtol, atol), st := {})
+        err = float(np.abs(depth(s, tr.x[:, 0].numpy()) - d_ref).max())
+        key = method if (rtol, atol) == (RTOL, ATOL) else (
+            f"{method} atol={atol:g}" if rtol == RTOL else f"{method} rtol={rtol:g} atol={atol:g}")
+        if "jacobian" not in row:
+            row["jacobian"] = jacobian_structure(s.n_state)
+        row[key] = {"wall_s": w, "ms_per_sim_s": 1e3 * w / a.t_end, "rtol": rtol, "atol": atol, **st,
+                    "mean_step_s": a.t_end / max(st.get("steps", 0), 1), "depth_vs_tight_m": err,
+                    "psi": float(tr.psi[0]), "failed": bool(tr.failed.any())}
+        print(f"   {key:27s} {w:8.3f} s  {row[key]['ms_per_sim_s']:8.3f} ms/sim s  steps {st.get('steps', 0):6d}  "
+              f"nfev {st.get('nfev', 0):7d}  njev {st.get('njev', 0):5d}  nlu {st.get('nlu', 0):5d}  "
+              f"max |depth - tight| {err:.1e} m")
     if "jacobian" in row:
         j = row["jacobian"]
         print(f"   Jacobian: {j['n_state']} states, {j['nnz']} nonzeros, {j['colors']} colors; bandwidth after reverse "
@@ -160,14 +179,24 @@ def one_n(n: int, a) -> dict:
     return row
 
 
+def solver_rows(row: dict) -> list[str]:
+    """The solves of a row that the summary and the figure compare across n: DOP853, each
+    implicit method at the experiments' tolerances and at ``--accurate`` (not the looser atols)."""
+    return [k for k, v in row.items() if isinstance(v, dict) and "ms_per_sim_s" in v and (" atol=" not in k or " rtol=" in k)]
+
+
 def summary(rows: list[dict], methods, match: float) -> list[str]:
     r0, r1 = rows[0], rows[-1]
     k = r1["n"] / r0["n"]
     lines = [f"n {r0['n']} -> {r1['n']} (x{k:g}): a linear cost per simulated second would grow x{k:g}"]
-    for m in ("DOP853", *methods):
-        if m in r0 and m in r1:
-            lines.append(f"  {m:7s} steps x{r1[m]['steps'] / r0[m]['steps']:.2f}, cost per simulated second "
-                         f"x{r1[m]['ms_per_sim_s'] / r0[m]['ms_per_sim_s']:.1f}")
+    for m in solver_rows(r0):
+        if m in r1:
+            lines.append(f"  {m:27s} steps x{r1[m]['steps'] / r0[m]['steps']:.2f}, cost per simulated second "
+                         f"x{r1[m]['ms_per_sim_s'] / r0[m]['ms_per_sim_s']:.1f} ("
+                         + ", ".join(f"{r[m]['ms_per_sim_s']:.3g}" for r in rows) + " ms; payload depth - tight "
+                         + ", ".join(f"{r[m]['depth_vs_tight_m']:.1e}" for r in rows) + " m)")
+    lines.append("  payload depth, rtol 1e-13 vs rtol 1e-12 (the yardstick's own spread): "
+                 + ", ".join(f"{r['reference_spread_m']:.1e}" for r in rows) + " m")
     string = [r["spectrum"]["light_by_kind"]["transversal_in_plane"]["max_omega"] for r in (r0, r1)]
     lines.append(f"  max |Re lambda| x{r1['spectrum']['max_decay_rate'] / r0['spectrum']['max_decay_rate']:.1f}, "
                  f"highest transverse string mode x{string[1] / string[0]:.1f} ({string[0]:.3g} -> {string[1]:.3g} rad/s)")
@@ -189,7 +218,7 @@ def matched_steps(row: dict, method: str, err: float) -> float | None:
     loose = [k for k in row if k.startswith(f"{method} atol=")]
     if method not in row or not loose:
         return None
-    (s0, e0), (s1, e1) = ((row[k]["steps"], row[k]["depth_vs_DOP853_m"]) for k in (method, loose[0]))
+    (s0, e0), (s1, e1) = ((row[k]["steps"], row[k]["depth_vs_tight_m"]) for k in (method, loose[0]))
     if not (0 < s1 < s0 and 0 < e0 < e1):  # n/a where the looser atol did not give fewer steps and a larger error
         return None
     if not e0 / 10 <= err <= e1 * 10:  # no extrapolation far outside the measured errors
@@ -206,7 +235,7 @@ def figure(rows: list[dict], methods, t_end: float, path: Path) -> None:
 
     ns = np.array([r["n"] for r in rows], dtype=float)
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
-    for m, style in zip(("DOP853", *methods), ("o-", "s-", "^-")):
+    for m, style in zip(solver_rows(rows[0]), ("o-", "s-", "^-", "D-", "v-", "x-")):
         if all(m in r for r in rows):
             ax1.loglog(ns, [r[m]["steps"] for r in rows], style, label=m)
             ax2.loglog(ns, [r[m]["ms_per_sim_s"] for r in rows], style, label=m)
@@ -233,12 +262,15 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--t-end", type=float, default=800.0)
     ap.add_argument("--methods", nargs="*", default=["Radau", "BDF"], choices=["Radau", "BDF"])
     ap.add_argument("--atols", type=float, nargs="*", default=[], help="looser atols to run the implicit methods at too")
+    ap.add_argument("--accurate", type=float, nargs=2, default=[1e-10, 1e-8], metavar=("RTOL", "ATOL"),
+                    help="the tolerances of one more implicit solve per n, tight enough for the payload depth")
+    ap.add_argument("--accurate-methods", nargs="*", default=["Radau"], choices=["Radau", "BDF"])
     ap.add_argument("--match-depth", type=float, default=1e-3,
                     help="payload-depth error (m) at which the summary compares the implicit methods' steps (needs --atols)")
     ap.add_argument("--out", default="experiments/benchmarks/tss_scaling")
     a = ap.parse_args(argv)
     prov = provenance()
-    print(f"tether steps against n: rtol {RTOL:g}, atol {ATOL:g}, {a.t_end:g} s; {load()}")
+    print(f"tether steps against n: the experiments' rtol {RTOL:g}, atol {ATOL:g}, {a.t_end:g} s; {load()}")
     rows = [one_n(n, a) for n in a.ns]
     lines = summary(rows, a.methods, a.match_depth) if len(rows) > 1 else []
     print("\n" + "\n".join(lines))
