@@ -186,6 +186,9 @@ def test_tss_scaling_tiny(tmp_path, capsys):
     j = row["jacobian"]  # the chain's Jacobian is banded after a reverse Cuthill-McKee ordering
     assert j["n_state"] == 48 and j["nnz"] < j["n_state"] ** 2 / 4 and j["rcm_band_below"] + j["rcm_band_above"] < j["n_state"]
     assert "step x max|Re lambda|" in capsys.readouterr().out
+    (tmp_path / "tss_scaling.png").unlink()  # the figure again from the written record, without solving
+    load("experiments/benchmarks/tss_scaling.py").main(["--replot", str(tmp_path / "tss_scaling.json"), "--out", str(tmp_path)])
+    assert (tmp_path / "tss_scaling.png").stat().st_size > 0
     # the matched-error step count: steps ~ error^-1/2 between (1000, 1e-4) and (100, 1e-2)
     matched = load("experiments/benchmarks/tss_scaling.py").matched_steps
     synthetic = {"Radau": {"steps": 1000, "depth_vs_tight_m": 1e-4}, "Radau atol=0.01": {"steps": 100, "depth_vs_tight_m": 1e-2}}

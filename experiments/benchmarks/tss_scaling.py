@@ -38,6 +38,8 @@ Usage:
     PYTHONPATH=. python experiments/benchmarks/tss_scaling.py [--ns 10 20 50 100] [--t-end 800]
         [--methods Radau BDF] [--atols 1e-4] [--accurate 1e-10 1e-8] [--accurate-methods Radau]
         [--out experiments/benchmarks/tss_scaling]
+    PYTHONPATH=. python experiments/benchmarks/tss_scaling.py --replot experiments/benchmarks/tss_scaling/tss_scaling.json
+        (the figure alone, from a written record)
 """
 
 from __future__ import annotations
@@ -241,7 +243,7 @@ def figure(rows: list[dict], methods, t_end: float, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     ns = np.array([r["n"] for r in rows], dtype=float)
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 5.2))
     for m, style in zip(solver_rows(rows[0]), ("o-", "s-", "^-", "D-", "v-", "x-")):
         if all(m in r for r in rows):
             ax1.loglog(ns, [r[m]["steps"] for r in rows], style, label=m)
@@ -251,13 +253,15 @@ def figure(rows: list[dict], methods, t_end: float, path: Path) -> None:
     ax1.set_xlabel("particles n")
     ax1.set_ylabel("steps over the horizon")
     ax1.set_title("steps")
-    ax1.legend(fontsize=7)
-    base = rows[0]["DOP853"]["ms_per_sim_s"]
-    ax2.loglog(ns, base * ns / ns[0], "k--", label="linear in n (from DOP853 at the first n)")
+    ax1.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2)
+    for m, style in (("DOP853", "k--"), (solver_rows(rows[0])[-1], "k:")):  # DOP853, and the last (accurate) implicit row
+        if m in rows[0]:
+            base = rows[0][m]["ms_per_sim_s"]
+            ax2.loglog(ns, base * ns / ns[0], style, lw=1, label=f"linear in n from {m} at the first n")
     ax2.set_xlabel("particles n")
     ax2.set_ylabel("ms per simulated second")
     ax2.set_title("cost")
-    ax2.legend(fontsize=7)
+    ax2.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -277,7 +281,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--match-depth", type=float, default=1e-3,
                     help="payload-depth error (m) at which the summary compares the implicit methods' steps (needs --atols)")
     ap.add_argument("--out", default="experiments/benchmarks/tss_scaling")
+    ap.add_argument("--replot", metavar="JSON", help="only redraw the figure of a written tss_scaling.json, into --out")
     a = ap.parse_args(argv)
+    if a.replot:
+        record = json.loads(Path(a.replot).read_text())
+        Path(a.out).mkdir(parents=True, exist_ok=True)
+        figure(record["rows"], record.get("methods", a.methods), record["t_end"], Path(a.out) / "tss_scaling.png")
+        return record
     prov = provenance()
     print(f"tether steps against n: the experiments' rtol {RTOL:g}, atol {ATOL:g}, {a.t_end:g} s; {load()}")
     rows = [one_n(n, a) for n in a.ns]
@@ -285,7 +295,8 @@ def main(argv: list[str] | None = None) -> dict:
     print("\n" + "\n".join(lines))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    record = {"provenance": prov, "rtol": RTOL, "atol": ATOL, "t_end": a.t_end, "rows": rows, "summary": lines, "load_end": load()}
+    record = {"provenance": prov, "methods": a.methods, "rtol": RTOL, "atol": ATOL,
+              "t_end": a.t_end, "rows": rows, "summary": lines, "load_end": load()}
     (out / "tss_scaling.json").write_text(json.dumps(record, indent=1))
     figure(rows, a.methods, a.t_end, out / "tss_scaling.png")
     print(f"\nwrote {out / 'tss_scaling.json'} and {out / 'tss_scaling.png'} ({load()})")
