@@ -4,6 +4,7 @@ members end with their own reason, never a hang (issue 10's budgets)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -176,6 +177,40 @@ def test_wall_time_budget_on_every_backend():
         tr = simulate(system, THETA, solver=solver)
         assert time.perf_counter() - t0 < limit, solver
         assert tr.failed.item() and "wall-time budget spent" in tr.reasons[0], (solver, tr.reasons)
+
+
+class _SlowBackward(ElasticPendulum):
+    """The pendulum, 50 ms per right-hand side evaluated with autograd on: only the adjoint's
+    backward pass pays it (torchdiffeq's forward pass of odeint_adjoint runs without grad)."""
+
+    def rhs(self, *args, **kwargs):
+        if torch.is_grad_enabled():
+            time.sleep(0.05)
+        return super().rhs(*args, **kwargs)
+
+
+def test_wall_time_budget_bounds_the_adjoint_backward_pass():
+    """The adjoint's backward pass re-integrates the system: through value_and_grad (what the
+    optimizers call) it runs under solver.max_wall_s of its own, and a spent one is a failed
+    evaluation with its reason, not a run that goes on; with room the gradient is unchanged."""
+    from tsopt.integrate import backends
+    from tsopt.params import DesignSpace
+    from tsopt.sensitivity import value_and_grad
+
+    slow = _SlowBackward(t_end=2.0)
+    space = DesignSpace.for_concept(slow, "controller")
+    budget = Solver(backend="torchdiffeq", method="dopri5", rtol=1e-6, atol=1e-8, max_wall_s=0.5)
+    t0 = time.perf_counter()
+    ev = value_and_grad(slow, THETA, space, np.array([0.5]), budget, "adjoint")
+    wall = time.perf_counter() - t0
+    assert ev.failed.all() and np.isnan(ev.grad).all() and np.isnan(ev.psi).all()
+    assert "wall-time budget spent in the adjoint's backward pass (solver.max_wall_s=0.5)" in ev.reasons[0], ev.reasons
+    assert wall < 3.0, wall  # forward (~0.1 s) + 0.5 s + one slowed evaluation, not the whole backward pass
+    assert backends._WALL.backward == 0.0  # the backward deadline does not outlive its pass
+    fast = ElasticPendulum(t_end=2.0)
+    ok = value_and_grad(fast, THETA, space, np.array([0.5]), dataclasses.replace(budget, max_wall_s=60.0), "adjoint")
+    ref = value_and_grad(fast, THETA, space, np.array([0.5]), dataclasses.replace(budget, max_wall_s=None), "adjoint")
+    assert not ok.failed.any() and ok.grad[0, 0] == ref.grad[0, 0] and np.isfinite(ok.grad).all()
 
 
 def test_tuned_mass_damper_compiles_and_agrees():

@@ -30,7 +30,7 @@ import torch
 
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.integrate import ForwardSensitivity, Solver, get_gradient_method, simulate
+from tsopt.integrate import ForwardSensitivity, Solver, backends, get_gradient_method, simulate
 from tsopt.params import DesignSpace
 
 METHODS = ("adjoint", "backprop", "forward", "fd")
@@ -117,7 +117,15 @@ def value_and_grad(
     ok = ~tr.failed
     psi = tr.psi
     if bool(ok.any()):
-        (g,) = torch.autograd.grad(psi[ok].sum(), ut, allow_unused=True)
+        try:
+            with backends.backward_budget(solver):  # the adjoint re-integrates: its own max_wall_s
+                (g,) = torch.autograd.grad(psi[ok].sum(), ut, allow_unused=True)
+        except Exception as err:
+            if not backends.is_budget_spent(err):
+                raise
+            reason = (f"torchdiffeq {solver.method}: wall-time budget spent in the adjoint's backward pass "
+                      f"(solver.max_wall_s={solver.max_wall_s})")
+            return Evaluation(np.full(B, np.nan), np.full((B, h), np.nan), np.ones(B, dtype=bool), [reason] * B, B)
         grad = (g if g is not None else torch.zeros_like(ut)).detach().cpu().numpy()
     else:
         grad = np.full((B, h), np.nan)

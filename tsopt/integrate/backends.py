@@ -9,7 +9,9 @@ backend has the step budget ``Solver.max_steps`` and refuses a non-finite start.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import threading
 import time
 import weakref
 from collections.abc import Mapping
@@ -102,6 +104,32 @@ def _trace_cached(system, criterion, p) -> TracedModel:
 
 class _BudgetSpent(Exception):
     pass
+
+
+class _Wall(threading.local):
+    #: the deadline of the adjoint backward pass running in this thread (0: none)
+    backward = 0.0
+
+
+_WALL = _Wall()
+
+
+@contextlib.contextmanager
+def backward_budget(solver: Solver):
+    """Run an adjoint backward pass (``torch.autograd.grad`` through ``odeint_adjoint``) under
+    ``solver.max_wall_s`` of its own, counted from now: its re-integration calls the right-hand
+    side, whose pre-hook raises past the deadline (the exception leaves ``torch.autograd.grad``
+    as it is; :func:`tsopt.sensitivity.value_and_grad` turns it into a failed evaluation)."""
+    before = _WALL.backward
+    _WALL.backward = _deadline(solver)
+    try:
+        yield
+    finally:
+        _WALL.backward = before
+
+
+def is_budget_spent(err: BaseException) -> bool:
+    return isinstance(err, _BudgetSpent)
 
 
 def _deadline(solver: Solver) -> float:
@@ -265,9 +293,11 @@ def _solve_torchdiffeq(func, s0, t, solver: Solver, adjoint: bool, adjoint_param
         adjoint_options.update(max_num_steps=options["max_num_steps"], step_t=options["step_t"])
     kwargs = dict(rtol=solver.rtol, atol=solver.atol, method=solver.method, options=options)
     deadline = _deadline(solver)
+    forward = [True]  # the adjoint's backward pass calls func too, later, under backward_budget
 
     def check_wall(module, args):
-        if time.perf_counter() > deadline:
+        end = deadline if forward[0] else _WALL.backward
+        if end and time.perf_counter() > end:
             raise _BudgetSpent
 
     hook = func.register_forward_pre_hook(check_wall) if deadline else None
@@ -283,7 +313,8 @@ def _solve_torchdiffeq(func, s0, t, solver: Solver, adjoint: bool, adjoint_param
     except _BudgetSpent:
         return None, f"torchdiffeq {solver.method}: wall-time budget spent (solver.max_wall_s={solver.max_wall_s})"
     finally:
-        if hook is not None:
+        forward[0] = False
+        if hook is not None and not adjoint:  # the adjoint's hook stays for its backward pass
             hook.remove()
     return out, ""
 

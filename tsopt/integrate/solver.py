@@ -41,7 +41,9 @@ class Solver:
             backend the budget costs seconds; on scipy it can cost minutes (12-16 evaluations
             per step in Python): set ``max_wall_s`` for a hard limit.
         max_wall_s: optional wall-time budget of one solve (s; ``None``: none), checked every
-            1024 steps (numba), 256 evaluations (scipy) or step (torchdiffeq).
+            1024 steps (numba), 256 evaluations (scipy) or step (torchdiffeq). The adjoint's
+            backward pass, a second integration, gets a budget of its own length where
+            :func:`tsopt.sensitivity.value_and_grad` (the optimizers) runs it.
         options: extra torchdiffeq options (e.g. ``{"step_size": 0.01}`` for fixed-step methods).
         compile: torchdiffeq backend, adaptive Runge-Kutta methods (``COMPILED_METHODS``):
             take each step as one ``torch.compile``'d function
