@@ -83,8 +83,12 @@ def test_pendulum_accuracy_tiny(capsys):
 
 
 def test_pendulum_speed_tiny(capsys):
-    load("experiments/benchmarks/pendulum_speed.py").main(["--t-end", "0.5", "--repeats", "1", "--big", "8", "--loop-sample", "2"])
+    load("experiments/benchmarks/pendulum_speed.py").main(["--t-end", "0.5", "--repeats", "1", "--big", "8", "--loop-sample", "2",
+                                                           "--device", "cpu", "--device-sizes", "4"])
     out = capsys.readouterr().out
+    # the GPU rows' code, dry-run on the CPU: both dopri8 variants, every design solved
+    for label in ("eager", "compiled steps"):
+        assert re.search(rf"CPU \(dry run of the GPU rows\): dopri8 \({label}\) 4 designs .* psi on cpu, 0 failed", out), out
     assert out.startswith("load average at start") and "\nload average at end" in out
     rows = {line[:46].strip(): line for line in out.splitlines() if " target <= " in line}
     assert list(rows) == ["one forward (values)", "value + gradient (c, d, k), forward sens.",

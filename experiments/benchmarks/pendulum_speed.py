@@ -14,10 +14,13 @@ of both against a tight solve (DOP853 rtol 1e-12 / atol 1e-14, each design alone
   beside it), the adjoint's gradient error, and each batch member's error against its solo
   solve (the issue's "within a factor 2").
 
-GPU rows (torchdiffeq dopri8, 1024 and 16384 designs) run only where CUDA is available.
+GPU rows (torchdiffeq dopri8, eager and with compiled steps, 1024 and 16384 designs) run where
+CUDA is available; ``--device cpu --device-sizes 4`` runs the same code on the CPU (a dry run:
+the test suite's, so that the rows cannot rot before a device runs them).
 
     PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py           # ~2-4 min here, t_end=100 s
     PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py --t-end 10 --repeats 1   # smoke run
+    PYTHONPATH=. python experiments/benchmarks/pendulum_speed.py --device cuda --device-sizes 1024 16384
 """
 
 from __future__ import annotations
@@ -170,6 +173,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--t-end", type=float, default=100.0, help="horizon in s (default 100)")
     ap.add_argument("--repeats", type=int, default=5, help="repeats of the fast rows (default 5; slow rows 1-3)")
     ap.add_argument("--big", type=int, default=1024, help="designs of the large forward-sensitivity batch")
+    ap.add_argument("--device", default=None, help="device of the GPU rows (default cuda where available; cpu: a dry run)")
+    ap.add_argument("--device-sizes", type=int, nargs="+", default=[1024, 16384], help="designs per GPU row")
     ap.add_argument("--loop-sample", type=int, default=16, help="designs of the reference loop timed for --big")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -276,23 +281,32 @@ def main(argv: list[str] | None = None) -> None:
     print(f"adjoint gradient error at rtol 1e-8: {rel(adj.grad[0], g_tight):.1e} (target <= 1e-7); "
           f"backprop {rel(bp.grad[0], g_tight):.1e}; forward sensitivities (default) {rel(vg.grad[0], g_tight):.1e}")
 
-    if torch.cuda.is_available():
-        cuda = torch.device("cuda")
-        for n in (1024, 16384):
-            dn = {k: v.to(cuda) for k, v in designs(system, n, seed=2).items()}
-            for label, sol, warm in (("eager", DOPRI8, {k: v[:8] for k, v in dn.items()}),
-                                     ("compiled steps", DOPRI8_COMPILED, dn)):  # its compile: this batch shape
-                simulate(system, crit, warm, solver=sol)
-                torch.cuda.synchronize()
-                t0 = time.perf_counter()
-                simulate(system, crit, dn, solver=sol)
-                torch.cuda.synchronize()
-                dt = time.perf_counter() - t0
-                print(f"GPU {torch.cuda.get_device_name()}: dopri8 ({label}) {n} designs {dt:.2f}s = "
-                      f"{n / dt:.0f} designs/s")
+    device = args.device or ("cuda" if torch.cuda.is_available() else None)
+    if device is None:
+        print("GPU rows: no CUDA device here (they run where torch.cuda.is_available(); --device cpu runs them here)")
     else:
-        print("GPU rows: no CUDA device here (they run where torch.cuda.is_available())")
+        device_rows(system, crit, torch.device(device), args.device_sizes)
     print(f"load average at end {os.getloadavg()[0]:.2f}")
+
+
+def device_rows(system, crit, device: torch.device, sizes) -> None:
+    """The GPU rows: torchdiffeq dopri8, eager and with compiled steps, on batches of ``sizes``
+    designs whose parameters live on ``device`` (``cpu`` too: a dry run of this code)."""
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else "CPU (dry run of the GPU rows)"
+    for n in sizes:
+        dn = {k: v.to(device) for k, v in designs(system, n, seed=2).items()}
+        for label, sol, warm in (("eager", DOPRI8, {k: v[:8] for k, v in dn.items()}),
+                                 ("compiled steps", DOPRI8_COMPILED, dn)):  # its compile: this batch shape
+            simulate(system, crit, warm, solver=sol)
+            sync()
+            t0 = time.perf_counter()
+            tr = simulate(system, crit, dn, solver=sol)
+            sync()
+            dt = time.perf_counter() - t0
+            bad = int(tr.failed.sum())
+            print(f"{name}: dopri8 ({label}) {n} designs {dt:.2f}s = {n / dt:.0f} designs/s; psi on {tr.psi.device}, "
+                  f"{bad} failed")
 
 
 if __name__ == "__main__":
