@@ -184,7 +184,9 @@ def test_tss_scaling_tiny(tmp_path, capsys):
         assert row[f"{m} atol=0.0001"]["steps"] < r["steps"]  # the tolerance on small motions costs steps
     # the yardstick is sharp at n = 3, and the accurate implicit solve is far closer to it
     assert row["reference_spread_m"] < 1e-9 and dop["depth_vs_tight_m"] < 1e-6
-    assert 1e-10 < row["perturbed_start_change_m"] < 1e-7  # a 1 nm longer stretch moves the depth by ~1 nm at n = 3
+    # at n = 3 the depth's response to a longer initial stretch is the model's: ~1:1 and linear in the kick
+    moved = row["perturbed_start_change_m"]
+    assert 0.5e-9 < moved["1e-09"] < 1e-7 and 300 < moved["1e-06"] / moved["1e-09"] < 3000, moved
     acc = row["Radau rtol=1e-10 atol=1e-08"]
     assert acc["depth_vs_tight_m"] < 0.1 * row["Radau"]["depth_vs_tight_m"] and acc["steps"] > row["Radau"]["steps"]
     j = row["jacobian"]  # the chain's Jacobian is banded after a reverse Cuthill-McKee ordering

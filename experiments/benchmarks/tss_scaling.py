@@ -8,9 +8,10 @@ atol 1e-6):
 
 1. the yardstick: DOP853 at rtol 1e-12 (atol 1e-10), and its own spread, the largest payload-depth
    difference from a solve at rtol 1e-13; every solve below is compared with it on the payload
-   depth over the horizon. Beside it the model's conditioning: how far the same solve's payload
-   depth moves when the initial stretch is ``--perturb`` (1 nm) longer; no solve can be expected
-   closer to the yardstick than the errors of the order of its tolerance that this amplifies;
+   depth over the horizon. Beside it how far the same solve's payload depth moves when the
+   initial stretch is ``--perturb`` longer (1 nm, 1 um): a move proportional to the kick is the
+   model's sensitivity, one that does not grow with it the tight solve's own noise floor, below
+   which no error is measured here;
 2. the spectrum of the model linearized about stationkeeping (:mod:`tsopt.systems.tss.linear`):
    the fastest decay rate ``max |Re lambda|`` (the damped top mode of the chain, which holds an
    explicit method's step at its stability limit) and the highest frequency of the lightly
@@ -148,14 +149,18 @@ def one_n(n: int, a) -> dict:
         raise RuntimeError(f"n = {n}: the tight reference solve failed")
     d_ref, d_tighter = (depth(s, r.x[:, 0].numpy()) for r in refs)
     row["reference_spread_m"] = float(np.abs(d_tighter - d_ref).max())
-    # the model's own conditioning: the same tight solve from an initial stretch --perturb longer
-    moved = TetheredSatelliteSystem(n=n, t_end=a.t_end, **{**MODEL, "longitudinal_m": MODEL["longitudinal_m"] + a.perturb})
-    tr = timed_solve(moved, c, grid, Solver("numba", "DOP853", 1e-12, 1e-10, max_steps=10_000_000))[1]
-    row["perturbed_start_change_m"] = float(np.abs(depth(moved, tr.x[:, 0].numpy()) - d_ref).max())
+    # the same tight solve from initial stretches --perturb longer: a response proportional to the
+    # kick is the model's sensitivity; one that does not grow with it is the solve's own noise floor
+    row["perturbed_start_change_m"] = {}
+    for dl in a.perturb:
+        moved = TetheredSatelliteSystem(n=n, t_end=a.t_end, **{**MODEL, "longitudinal_m": MODEL["longitudinal_m"] + dl})
+        tr = timed_solve(moved, c, grid, Solver("numba", "DOP853", 1e-12, 1e-10, max_steps=10_000_000))[1]
+        row["perturbed_start_change_m"][f"{dl:g}"] = float(np.abs(depth(moved, tr.x[:, 0].numpy()) - d_ref).max())
     kinds = ", ".join(f"{k} {v['count']}" for k, v in sp["light_by_kind"].items())
     print(f"\n n = {n} ({load()}): max |Re lambda| {sp['max_decay_rate']:.3g} 1/s, {sp['n_light']} lightly damped modes "
           f"up to {sp['max_light_omega']:.3g} rad/s ({kinds})\n   payload depth over the horizon: rtol 1e-13 vs 1e-12 "
-          f"{row['reference_spread_m']:.1e} m; a {a.perturb:g} m longer initial stretch moves it {row['perturbed_start_change_m']:.1e} m")
+          f"{row['reference_spread_m']:.1e} m; a longer initial stretch moves it: "
+          + ", ".join(f"{k} m -> {v:.1e} m" for k, v in row["perturbed_start_change_m"].items()))
     w, tr = timed_solve(s, c, grid, Solver("numba", "DOP853", RTOL, ATOL))
     nfev = int(tr.nfev)
     h = 12.0 * a.t_end / nfev
@@ -193,7 +198,7 @@ def solver_rows(row: dict) -> list[str]:
     return [k for k, v in row.items() if isinstance(v, dict) and "ms_per_sim_s" in v and (" atol=" not in k or " rtol=" in k)]
 
 
-def summary(rows: list[dict], methods, match: float, perturb: float) -> list[str]:
+def summary(rows: list[dict], methods, match: float) -> list[str]:
     r0, r1 = rows[0], rows[-1]
     k = r1["n"] / r0["n"]
     lines = [f"n {r0['n']} -> {r1['n']} (x{k:g}): a linear cost per simulated second would grow x{k:g}"]
@@ -204,8 +209,10 @@ def summary(rows: list[dict], methods, match: float, perturb: float) -> list[str
                          + ", ".join(f"{r[m]['ms_per_sim_s']:.3g}" for r in rows) + " ms; payload depth - tight "
                          + ", ".join(f"{r[m]['depth_vs_tight_m']:.1e}" for r in rows) + " m)")
     lines.append("  payload depth, rtol 1e-13 vs rtol 1e-12 (the yardstick's own spread): "
-                 + ", ".join(f"{r['reference_spread_m']:.1e}" for r in rows) + " m; moved by a "
-                 + f"{perturb:g} m longer initial stretch: " + ", ".join(f"{r['perturbed_start_change_m']:.1e}" for r in rows) + " m")
+                 + ", ".join(f"{r['reference_spread_m']:.1e}" for r in rows) + " m")
+    for k in rows[0]["perturbed_start_change_m"]:
+        lines.append(f"  payload depth moved by a {k} m longer initial stretch: "
+                     + ", ".join(f"{r['perturbed_start_change_m'][k]:.1e}" for r in rows) + " m")
     string = [r["spectrum"]["light_by_kind"]["transversal_in_plane"]["max_omega"] for r in (r0, r1)]
     lines.append(f"  max |Re lambda| x{r1['spectrum']['max_decay_rate'] / r0['spectrum']['max_decay_rate']:.1f}, "
                  f"highest transverse string mode x{string[1] / string[0]:.1f} ({string[0]:.3g} -> {string[1]:.3g} rad/s)")
@@ -276,8 +283,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--accurate", type=float, nargs=2, default=[1e-10, 1e-8], metavar=("RTOL", "ATOL"),
                     help="the tolerances of one more implicit solve per n, tight enough for the payload depth")
     ap.add_argument("--accurate-methods", nargs="*", default=["Radau"], choices=["Radau", "BDF"])
-    ap.add_argument("--perturb", type=float, default=1e-9,
-                    help="m added to the initial stretch for the conditioning row (the yardstick solved again from there)")
+    ap.add_argument("--perturb", type=float, nargs="+", default=[1e-9, 1e-6],
+                    help="m added to the initial stretch, one tight solve each: the yardstick's response to a kick")
     ap.add_argument("--match-depth", type=float, default=1e-3,
                     help="payload-depth error (m) at which the summary compares the implicit methods' steps (needs --atols)")
     ap.add_argument("--out", default="experiments/benchmarks/tss_scaling")
@@ -291,7 +298,7 @@ def main(argv: list[str] | None = None) -> dict:
     prov = provenance()
     print(f"tether steps against n: the experiments' rtol {RTOL:g}, atol {ATOL:g}, {a.t_end:g} s; {load()}")
     rows = [one_n(n, a) for n in a.ns]
-    lines = summary(rows, a.methods, a.match_depth, a.perturb) if len(rows) > 1 else []
+    lines = summary(rows, a.methods, a.match_depth) if len(rows) > 1 else []
     print("\n" + "\n".join(lines))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
