@@ -199,13 +199,15 @@ def test_wall_time_budget_bounds_the_adjoint_backward_pass():
 
     slow = _SlowBackward(t_end=2.0)
     space = DesignSpace.for_concept(slow, "controller")
-    budget = Solver(backend="torchdiffeq", method="dopri5", rtol=1e-6, atol=1e-8, max_wall_s=0.5)
+    budget = Solver(backend="torchdiffeq", method="dopri5", rtol=1e-6, atol=1e-8, max_wall_s=2.5)
     t0 = time.perf_counter()
     ev = value_and_grad(slow, THETA, space, np.array([0.5]), budget, "adjoint")
     wall = time.perf_counter() - t0
     assert ev.failed.all() and np.isnan(ev.grad).all() and np.isnan(ev.psi).all()
-    assert "wall-time budget spent in the adjoint's backward pass (solver.max_wall_s=0.5)" in ev.reasons[0], ev.reasons
-    assert wall < 3.0, wall  # forward (~0.1 s) + 0.5 s + one slowed evaluation, not the whole backward pass
+    assert "wall-time budget spent in the adjoint's backward pass (solver.max_wall_s=2.5)" in ev.reasons[0], ev.reasons
+    # the forward pass (1208 fast evaluations, 0.5-1 s) + 2.5 s + one slowed evaluation; the whole
+    # backward pass would take ~90 s
+    assert wall < 10.0, wall
     assert backends._WALL.backward == 0.0  # the backward deadline does not outlive its pass
     fast = ElasticPendulum(t_end=2.0)
     ok = value_and_grad(fast, THETA, space, np.array([0.5]), dataclasses.replace(budget, max_wall_s=60.0), "adjoint")

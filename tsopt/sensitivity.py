@@ -125,7 +125,8 @@ def value_and_grad(
                 raise
             reason = (f"torchdiffeq {solver.method}: wall-time budget spent in the adjoint's backward pass "
                       f"(solver.max_wall_s={solver.max_wall_s})")
-            return Evaluation(np.full(B, np.nan), np.full((B, h), np.nan), np.ones(B, dtype=bool), [reason] * B, B)
+            return Evaluation(np.full(B, np.nan), np.full((B, h), np.nan), np.ones(B, dtype=bool),
+                              [r or reason for r in tr.reasons], B)  # a member's own failure keeps its reason
         grad = (g if g is not None else torch.zeros_like(ut)).detach().cpu().numpy()
     else:
         grad = np.full((B, h), np.nan)

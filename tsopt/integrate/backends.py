@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import threading
 import time
 import weakref
 from collections.abc import Mapping
@@ -106,8 +105,11 @@ class _BudgetSpent(Exception):
     pass
 
 
-class _Wall(threading.local):
-    #: the deadline of the adjoint backward pass running in this thread (0: none)
+class _Wall:
+    #: the deadline of the adjoint backward pass running now (0: none). Not thread-local on
+    #: purpose: autograd runs a CUDA graph's backward nodes on its own per-device threads,
+    #: where a thread-local set by the caller would read 0 (two threads running budgeted
+    #: backward passes at once would share the later deadline)
     backward = 0.0
 
 

@@ -1,9 +1,10 @@
 """scipy's implicit methods (Radau, BDF) on the compiled right-hand side and its exact sparse Jacobian.
 
 Why (issue 11): on the tether, DOP853's step is held at the stability limit of the chain's
-damped top mode, whose rate grows as n^2, so its cost per simulated second grows ~n^3 (x156 from
-n = 10 to 100). An implicit method's step is set by accuracy instead. scipy's ``Radau`` and
-``BDF`` are well-kept implementations that step in Python (~0.1-0.3 ms per step); what they need
+damped top mode from n ~ 50 on, whose rate grows as n^2, so its cost per simulated second grows
+~n^3 there (x207 from n = 10 to 100, ``experiments/benchmarks/tss_scaling.py``). An implicit
+method's step is set by accuracy instead. scipy's ``Radau`` and ``BDF`` are well-kept
+implementations that step in Python (~0.6-2 ms per step on the tether); what they need
 from us is a cheap right-hand side and a Jacobian, and both come from the traced model
 (:mod:`tsopt.integrate.trace`) without a second copy of the physics:
 
@@ -14,7 +15,8 @@ from us is a cheap right-hand side and a Jacobian, and both come from the traced
   perturbed start, so that an entry that vanishes by coincidence at the start is kept); an
   entry outside it at a later state would only slow Newton, not change the solution, which
   scipy's error control sets. The criterion's rows ``F_x`` are left out (zero): they are dense
-  and would defeat the coloring, and the criterion's integral feeds nothing back. The matrix
+  and would defeat the coloring, and the criterion's integral feeds nothing back (the solution
+  moves within the tolerance, through Newton's stopping and the error estimate). The matrix
   goes to scipy as CSC, so its LU is sparse (SuperLU) and costs ~linearly in n for the chain's
   banded structure.
 
@@ -81,9 +83,10 @@ class _Model:
         nz[:, self.n :] = False  # the q columns
         # and the q rows: the criterion's F_x is dense (the tether's energies read every
         # particle), so with it every pair of columns it reads would conflict (n_state / 2
-        # colors on the tether instead of at most the band's 33). q feeds nothing back, so
-        # Newton's converged stages, and so the solution, do not depend on it (scipy's own
-        # iteration is a simplified one anyway); its q rows are left zero.
+        # colors on the tether instead of at most the band's 33). q feeds nothing back, so the
+        # collocation solution does not depend on it; Newton's stopping and the error estimate
+        # do (they go through the same matrix), so solutions move within the method's
+        # tolerance (Radau, tether n = 100, 800 s: 13,576 -> 13,578 steps). Its q rows are zero.
         nz[self.n :, :] = False
         self.rows, self.cols = np.nonzero(nz)
         self.color = _color(nz[: self.n, : self.n])
@@ -149,11 +152,9 @@ class _Member:
         if not self.h:
             return J
         n, nf, h = self.m.n, self.m.nf, self.h
-        Jxx, Jqx = J[:n, :n], J[n:, :n]
-        # [x, q, S_1..S_h, Sq_1..Sq_h]: S_k' = J S_k + ..., Sq_k' = F_x S_k + ...
-        blocks = [[J, None, None], [None, sp.kron(sp.identity(h), Jxx), None],
-                  [None, sp.kron(sp.identity(h), Jqx), sp.csc_matrix((h * nf, h * nf))]]
-        return sp.bmat(blocks, format="csc")
+        # [x, q, S_1..S_h, Sq_1..Sq_h]: S_k' = J S_k + ..., Sq_k' = F_x S_k + ..., with F_x left
+        # out as in the values' Jacobian (the Sq rows are zero)
+        return sp.block_diag([J, sp.kron(sp.identity(h), J[:n, :n]), sp.csc_matrix((h * nf, h * nf))], format="csc")
 
 
 def solve(traced: TracedModel, forward: bool, Y0: np.ndarray, P: np.ndarray, PV: np.ndarray, t: torch.Tensor,
