@@ -170,8 +170,17 @@ def test_tss_scaling_tiny(tmp_path, capsys):
     (row,) = rec["rows"]
     dop = row["DOP853"]
     assert row["n"] == 3 and dop["nfev"] > 0
-    # no explicit step can pass DOP853's stability boundary on the negative real axis (~6)
-    assert 0 < dop["step_x_rate"] < 6.6, dop
+    # no explicit step can pass DOP853's stability boundary on the negative real axis, where
+    # |R(z)| = 1 for scipy's tableau
+    from scipy.integrate._ivp import dop853_coefficients as tableau
+
+    def stability(z):
+        A, b = tableau.A[:12, :12], tableau.B
+        return abs(1 + z * b @ np.linalg.solve(np.eye(12) - z * A, np.ones(12)))
+
+    bound = load("experiments/benchmarks/tss_scaling.py").DOP853_BOUNDARY
+    assert stability(-0.999 * bound) < 1 < stability(-1.002 * bound)
+    assert 0 < dop["step_x_rate"] < 1.03 * bound, dop
     sp = row["spectrum"]
     assert sp["light_by_kind"]["transversal_in_plane"]["count"] == 3  # one string mode per particle and plane
     assert sp["max_decay_rate"] > 0 and sp["max_light_omega"] > 0

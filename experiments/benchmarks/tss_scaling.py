@@ -19,7 +19,8 @@ atol 1e-6):
    plane, which an accurate method of any kind must follow where they are excited);
 3. one solve with the compiled DOP853: evaluations, the mean step ``12 T / nfev`` (DOP853 takes
    12 evaluations per step) and that step times ``max |Re lambda|``, which stays at DOP853's
-   stability boundary on the negative real axis (~6) where the step is held by that mode;
+   stability boundary on the negative real axis (6.39, from scipy's tableau) where the step is held by
+   that mode;
 4. one solve with each of scipy's A-stable implicit methods (Radau, BDF) on the compiled
    right-hand side and its sparse Jacobian (``solver.method=Radau|BDF``,
    :mod:`tsopt.integrate.stiff`): no stability limit, so their step count is the one the
@@ -68,6 +69,8 @@ from tsopt.tracking import provenance  # noqa: E402
 
 #: damping ratio below which a mode counts as lightly damped
 LIGHT = 0.1
+#: where DOP853's stability region meets the negative real axis: |R(z)| = 1 at z = -6.39 (scipy's tableau)
+DOP853_BOUNDARY = 6.39
 
 
 @contextlib.contextmanager
@@ -116,10 +119,8 @@ def jacobian_structure(n_state: int) -> dict:
     (:mod:`tsopt.integrate.stiff`), its column colors, and its bandwidths (below, above the
     diagonal) after a reverse Cuthill-McKee ordering: what a banded LU would cost per step."""
     model = next(m for m in stiff._MODELS.values() if m.n == n_state and m.rows is not None)
-    keep = model.cols < n_state
-    rows, cols = model.rows[keep], model.cols[keep]
-    inside = rows < n_state  # the state block (the criterion's rows are a border, solved after it)
-    A = scipy.sparse.csr_matrix((np.ones(int(inside.sum())), (rows[inside], cols[inside])), shape=(n_state, n_state))
+    # the state block: the pattern holds no criterion rows or columns
+    A = scipy.sparse.csr_matrix((np.ones(len(model.rows)), (model.rows, model.cols)), shape=(n_state, n_state))
     perm = reverse_cuthill_mckee(scipy.sparse.csr_matrix(A + A.T), symmetric_mode=True)
     r, c = A[perm][:, perm].nonzero()
     return {"n_state": n_state, "nnz": int(A.nnz), "colors": int(model.color.max()) + 1,
@@ -256,7 +257,7 @@ def figure(rows: list[dict], methods, t_end: float, path: Path) -> None:
             ax1.loglog(ns, [r[m]["steps"] for r in rows], style, label=m)
             ax2.loglog(ns, [r[m]["ms_per_sim_s"] for r in rows], style, label=m)
     rate = np.array([r["spectrum"]["max_decay_rate"] for r in rows])
-    ax1.loglog(ns, t_end * rate / 6.3, "k:", label="T max|Re lambda| / 6.3 (DOP853's stability limit)")
+    ax1.loglog(ns, t_end * rate / DOP853_BOUNDARY, "k:", label="T max|Re lambda| / 6.39 (DOP853's stability limit)")
     ax1.set_xlabel("particles n")
     ax1.set_ylabel("steps over the horizon")
     ax1.set_title("steps")
