@@ -164,7 +164,7 @@ def test_tss_engine_tiny(capsys):
 
 def test_tss_scaling_tiny(tmp_path, capsys):
     rec = load("experiments/benchmarks/tss_scaling.py").main(
-        ["--ns", "3", "--t-end", "20", "--atols", "1e-4", "--out", str(tmp_path)])
+        ["--ns", "3", "--t-end", "20", "--atols", "1e-4", "--sharp", "1e-11", "1e-12", "--out", str(tmp_path)])
     assert (tmp_path / "tss_scaling.png").stat().st_size > 0
     assert json.loads((tmp_path / "tss_scaling.json").read_text())["provenance"]["git"]["commit"]
     (row,) = rec["rows"]
@@ -198,6 +198,8 @@ def test_tss_scaling_tiny(tmp_path, capsys):
     assert 0.5e-9 < moved["1e-09"] < 1e-7 and 300 < moved["1e-06"] / moved["1e-09"] < 3000, moved
     acc = row["Radau rtol=1e-10 atol=1e-08"]
     assert acc["depth_vs_tight_m"] < 0.1 * row["Radau"]["depth_vs_tight_m"] and acc["steps"] > row["Radau"]["steps"]
+    sharp = row["sharp_radau"]  # at n = 3 tight Radau solves agree with the yardstick and each other
+    assert max(sharp["vs_tight_m"].values()) < 1e-8 and sharp["between_m"]["1e-11 vs 1e-12"] < 1e-8, sharp
     j = row["jacobian"]  # the chain's Jacobian is banded after a reverse Cuthill-McKee ordering
     assert j["n_state"] == 48 and j["nnz"] < j["n_state"] ** 2 / 4 and j["rcm_band_below"] + j["rcm_band_above"] < j["n_state"]
     assert "step x max|Re lambda|" in capsys.readouterr().out

@@ -39,7 +39,9 @@ against n, with the n^1 line that a linear cost would follow).
 Usage:
     PYTHONPATH=. python experiments/benchmarks/tss_scaling.py [--ns 10 20 50 100] [--t-end 800]
         [--methods Radau BDF] [--atols 1e-4] [--accurate 1e-10 1e-8] [--accurate-methods Radau]
-        [--out experiments/benchmarks/tss_scaling]
+        [--sharp RTOL ...] [--out experiments/benchmarks/tss_scaling]
+    PYTHONPATH=. python experiments/benchmarks/tss_scaling.py --ns 50 --methods --accurate-methods --perturb \
+        --sharp 1e-11 1e-12 --out experiments/benchmarks/tss_scaling/sharp_n50   # is the n = 50 floor DOP853's?
     PYTHONPATH=. python experiments/benchmarks/tss_scaling.py --replot experiments/benchmarks/tss_scaling/tss_scaling.json
         (the figure alone, from a written record)
 """
@@ -157,11 +159,26 @@ def one_n(n: int, a) -> dict:
         moved = TetheredSatelliteSystem(n=n, t_end=a.t_end, **{**MODEL, "longitudinal_m": MODEL["longitudinal_m"] + dl})
         tr = timed_solve(moved, c, grid, Solver("numba", "DOP853", 1e-12, 1e-10, max_steps=10_000_000))[1]
         row["perturbed_start_change_m"][f"{dl:g}"] = float(np.abs(depth(moved, tr.x[:, 0].numpy()) - d_ref).max())
+    # optional: Radau at tight tolerances (--sharp), against the yardstick and against each other:
+    # whether a floor in the yardstick's spread is DOP853's alone
+    sharp = {}
+    for rt in a.sharp:
+        tr = timed_solve(s, c, grid, Solver("numba", "Radau", rt, 100 * rt, max_steps=10_000_000))[1]
+        sharp[f"{rt:g}"] = depth(s, tr.x[:, 0].numpy())
+    if sharp:
+        keys = list(sharp)
+        row["sharp_radau"] = {"vs_tight_m": {k: float(np.abs(v - d_ref).max()) for k, v in sharp.items()},
+                              "between_m": {f"{k1} vs {k2}": float(np.abs(sharp[k1] - sharp[k2]).max())
+                                            for i, k1 in enumerate(keys) for k2 in keys[i + 1:]}}
     kinds = ", ".join(f"{k} {v['count']}" for k, v in sp["light_by_kind"].items())
     print(f"\n n = {n} ({load()}): max |Re lambda| {sp['max_decay_rate']:.3g} 1/s, {sp['n_light']} lightly damped modes "
           f"up to {sp['max_light_omega']:.3g} rad/s ({kinds})\n   payload depth over the horizon: rtol 1e-13 vs 1e-12 "
           f"{row['reference_spread_m']:.1e} m; a longer initial stretch moves it: "
           + ", ".join(f"{k} m -> {v:.1e} m" for k, v in row["perturbed_start_change_m"].items()))
+    if sharp:
+        print("   Radau at rtol " + ", ".join(sharp) + " (atol 100 rtol): payload depth vs the yardstick "
+              + ", ".join(f"{v:.1e}" for v in row["sharp_radau"]["vs_tight_m"].values()) + " m; between them "
+              + ", ".join(f"{k}: {v:.1e}" for k, v in row["sharp_radau"]["between_m"].items()) + " m")
     w, tr = timed_solve(s, c, grid, Solver("numba", "DOP853", RTOL, ATOL))
     nfev = int(tr.nfev)
     h = 12.0 * a.t_end / nfev
@@ -211,7 +228,7 @@ def summary(rows: list[dict], methods, match: float) -> list[str]:
                          + ", ".join(f"{r[m]['depth_vs_tight_m']:.1e}" for r in rows) + " m)")
     lines.append("  payload depth, rtol 1e-13 vs rtol 1e-12 (the yardstick's own spread): "
                  + ", ".join(f"{r['reference_spread_m']:.1e}" for r in rows) + " m")
-    for k in rows[0]["perturbed_start_change_m"]:
+    for k in rows[0]["perturbed_start_change_m"]:  # (none with --perturb given no values)
         lines.append(f"  payload depth moved by a {k} m longer initial stretch: "
                      + ", ".join(f"{r['perturbed_start_change_m'][k]:.1e}" for r in rows) + " m")
     string = [r["spectrum"]["light_by_kind"]["transversal_in_plane"]["max_omega"] for r in (r0, r1)]
@@ -284,7 +301,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--accurate", type=float, nargs=2, default=[1e-10, 1e-8], metavar=("RTOL", "ATOL"),
                     help="the tolerances of one more implicit solve per n, tight enough for the payload depth")
     ap.add_argument("--accurate-methods", nargs="*", default=["Radau"], choices=["Radau", "BDF"])
-    ap.add_argument("--perturb", type=float, nargs="+", default=[1e-9, 1e-6],
+    ap.add_argument("--sharp", type=float, nargs="*", default=[], metavar="RTOL",
+                    help="also solve with Radau at these rtols (atol 100 rtol), compared with the yardstick and each other")
+    ap.add_argument("--perturb", type=float, nargs="*", default=[1e-9, 1e-6],
                     help="m added to the initial stretch, one tight solve each: the yardstick's response to a kick")
     ap.add_argument("--match-depth", type=float, default=1e-3,
                     help="payload-depth error (m) at which the summary compares the implicit methods' steps (needs --atols)")
