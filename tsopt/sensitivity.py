@@ -120,9 +120,7 @@ def value_and_grad(
         try:
             with backends.backward_budget(solver):  # the adjoint re-integrates: its own max_wall_s
                 (g,) = torch.autograd.grad(psi[ok].sum(), ut, allow_unused=True)
-        except Exception as err:
-            if not backends.is_budget_spent(err):
-                raise
+        except backends._BudgetSpent:  # as tsopt.integrate.events catches it
             reason = (f"torchdiffeq {solver.method}: wall-time budget spent in the adjoint's backward pass "
                       f"(solver.max_wall_s={solver.max_wall_s})")
             return Evaluation(np.full(B, np.nan), np.full((B, h), np.nan), np.ones(B, dtype=bool),

@@ -130,10 +130,6 @@ def backward_budget(solver: Solver):
         _WALL.backward = before
 
 
-def is_budget_spent(err: BaseException) -> bool:
-    return isinstance(err, _BudgetSpent)
-
-
 def _deadline(solver: Solver) -> float:
     """``time.perf_counter()`` value at which a solve gives up (0: no wall-time budget)."""
     return time.perf_counter() + float(solver.max_wall_s) if solver.max_wall_s else 0.0
