@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import sys
 import time
@@ -71,6 +72,8 @@ from tsopt.tracking import provenance  # noqa: E402
 
 #: damping ratio below which a mode counts as lightly damped
 LIGHT = 0.1
+#: the yardstick's solver (the step budget raised: a tight solve at n = 100 takes ~0.7 million steps)
+TIGHT = Solver("numba", "DOP853", 1e-12, 1e-10, max_steps=10_000_000)
 #: where DOP853's stability region meets the negative real axis: |R(z)| = 1 at z = -6.39 (scipy's tableau)
 DOP853_BOUNDARY = 6.39
 
@@ -144,21 +147,23 @@ def one_n(n: int, a) -> dict:
     grid = np.linspace(0.0, a.t_end, 401)
     row = {"n": n, "spectrum": spectrum(s)}
     sp = row["spectrum"]
-    # the yardstick: DOP853 at rtol 1e-12, and its own spread against rtol 1e-13 (the step
-    # budget raised: a tight solve at n = 100 takes ~0.7 million steps)
-    refs = [timed_solve(s, c, grid, Solver("numba", "DOP853", rt, at, max_steps=10_000_000))[1]
-            for rt, at in ((1e-12, 1e-10), (1e-13, 1e-11))]
+    # the yardstick: DOP853 at rtol 1e-12, and its own spread against rtol 1e-13
+    refs = [timed_solve(s, c, grid, sol)[1] for sol in (TIGHT, dataclasses.replace(TIGHT, rtol=1e-13, atol=1e-11))]
     if any(bool(r.failed.any()) for r in refs):
         raise RuntimeError(f"n = {n}: the tight reference solve failed")
-    d_ref, d_tighter = (depth(s, r.x[:, 0].numpy()) for r in refs)
-    row["reference_spread_m"] = float(np.abs(d_tighter - d_ref).max())
+    d_ref = depth(s, refs[0].x[:, 0].numpy())
+
+    def off(system, tr) -> float:
+        """The largest payload-depth difference of ``tr`` from the yardstick over the horizon."""
+        return float(np.abs(depth(system, tr.x[:, 0].numpy()) - d_ref).max())
+
+    row["reference_spread_m"] = off(s, refs[1])
     # the same tight solve from initial stretches --perturb longer: a response proportional to the
     # kick is the model's sensitivity; one that does not grow with it is the solve's own noise floor
     row["perturbed_start_change_m"] = {}
     for dl in a.perturb:
         moved = TetheredSatelliteSystem(n=n, t_end=a.t_end, **{**MODEL, "longitudinal_m": MODEL["longitudinal_m"] + dl})
-        tr = timed_solve(moved, c, grid, Solver("numba", "DOP853", 1e-12, 1e-10, max_steps=10_000_000))[1]
-        row["perturbed_start_change_m"][f"{dl:g}"] = float(np.abs(depth(moved, tr.x[:, 0].numpy()) - d_ref).max())
+        row["perturbed_start_change_m"][f"{dl:g}"] = off(moved, timed_solve(moved, c, grid, TIGHT)[1])
     # optional: Radau at tight tolerances (--sharp), against the yardstick and against each other:
     # whether a floor in the yardstick's spread is DOP853's alone
     sharp = {}
@@ -184,7 +189,7 @@ def one_n(n: int, a) -> dict:
     h = 12.0 * a.t_end / nfev
     row["DOP853"] = {"wall_s": w, "ms_per_sim_s": 1e3 * w / a.t_end, "nfev": nfev, "steps": nfev / 12.0,
                      "mean_step_s": h, "step_x_rate": h * sp["max_decay_rate"], "psi": float(tr.psi[0]),
-                     "depth_vs_tight_m": float(np.abs(depth(s, tr.x[:, 0].numpy()) - d_ref).max())}
+                     "depth_vs_tight_m": off(s, tr)}
     print(f"   DOP853                      {w:8.3f} s  {row['DOP853']['ms_per_sim_s']:8.3f} ms/sim s  nfev {nfev:8d}  "
           f"mean step {h:.4f} s  step x max|Re lambda| {row['DOP853']['step_x_rate']:.2f}  max |depth - tight| "
           f"{row['DOP853']['depth_vs_tight_m']:.1e} m")
@@ -192,7 +197,7 @@ def one_n(n: int, a) -> dict:
     runs += [(m, a.accurate[0], a.accurate[1]) for m in a.accurate_methods]
     for method, rtol, atol in runs:
         w, tr = timed_solve(s, c, grid, Solver("numba", method, rtol, atol), st := {})
-        err = float(np.abs(depth(s, tr.x[:, 0].numpy()) - d_ref).max())
+        err = off(s, tr)
         key = method if (rtol, atol) == (RTOL, ATOL) else (
             f"{method} atol={atol:g}" if rtol == RTOL else f"{method} rtol={rtol:g} atol={atol:g}")
         if "jacobian" not in row:
