@@ -3,35 +3,28 @@
 The public API; see the README for a walk-through.
 """
 
-from tsopt.constraints import Constraint
 from tsopt.criteria import (
     AbstractCriterion,
+    AbstractFinalCondition,
     AbstractMultiCriterion,
+    FinalCondition,
     GoalAttainment,
     MinMax,
     NonSmoothCriterion,
     PeakValue,
     SlidingModeEffort,
     SquaredStateIntegral,
+    StateThreshold,
     TimeAboveThreshold,
+    UntilEvent,
     WeightedSum,
+    ZeroCrossing,
     multi_criteria,
 )
 from tsopt.dynamics import AbstractStandardFormSystem, AbstractSystem
 from tsopt.gathering import gather, write_gathered
-from tsopt.hessian import hessian_vector_product
-from tsopt.integrate import (
-    AbstractFinalCondition,
-    FinalCondition,
-    Solver,
-    StateThreshold,
-    Trajectory,
-    UntilEvent,
-    ZeroCrossing,
-    simulate,
-)
+from tsopt.integrate import SolvePath, Solver, Trajectory, simulate
 from tsopt.logs import show_progress
-from tsopt.multicriteria import BoundedProblem, Lexicographic, criteria_at, epsilon_constraint
 from tsopt.optim import (
     CMAES,
     LBFGSB,
@@ -46,8 +39,11 @@ from tsopt.optim import (
     get_optimizer,
     minimize_lockstep,
 )
+from tsopt.optim.constraints import Constraint
+from tsopt.optim.gradients import value_and_grad
+from tsopt.optim.hessian import hessian_vector_product
+from tsopt.optim.multicriteria import BoundedProblem, Lexicographic, criteria_at, epsilon_constraint
 from tsopt.params import CONCEPTS, BoundedParameter, DesignSpace
-from tsopt.sensitivity import value_and_grad
 from tsopt.systems import ElasticPendulum, TetheredSatelliteSystem, TSSEnergyCriterion, TunedMassDamper, get_system
 
 __version__ = "0.1.0"
@@ -59,7 +55,7 @@ __all__ = [
     "AbstractStandardFormSystem", "AbstractSystem", "BoundedParameter", "CMAES", "Constraint",
     "CONCEPTS", "DesignProblem", "DesignSpace", "DifferentialEvolution", "DualAnnealing", "ElasticPendulum", "LBFGSB",
     "MultiStartLBFGSB", "OptimizationResult",
-    "SLSQP", "Solver", "TrustConstr", "TrustNewton", "hessian_vector_product",
+    "SLSQP", "SolvePath", "Solver", "TrustConstr", "TrustNewton", "hessian_vector_product",
     "SquaredStateIntegral", "TSSEnergyCriterion", "TetheredSatelliteSystem",
     "Trajectory", "TunedMassDamper", "WeightedSum", "get_optimizer",
     "AbstractFinalCondition", "FinalCondition", "StateThreshold", "UntilEvent", "ZeroCrossing",

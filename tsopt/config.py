@@ -399,7 +399,7 @@ class TMDConf:
 # -- multi-criteria (issue 12, item 2) -----------------------------------------------------------
 
 from tsopt.criteria import SlidingModeEffort  # noqa: E402
-from tsopt.multicriteria import Lexicographic  # noqa: E402
+from tsopt.optim.multicriteria import Lexicographic  # noqa: E402
 
 _EFFORT = _defaults(SlidingModeEffort)
 _LEX = _defaults(Lexicographic)

@@ -17,8 +17,9 @@ from omegaconf import DictConfig, OmegaConf
 
 from tsopt.criteria import AbstractCriterion, AbstractMultiCriterion
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.integrate import Solver, UntilEvent, simulate
-from tsopt.multicriteria import criteria_at_many
+from tsopt.criteria import UntilEvent
+from tsopt.integrate import Solver, simulate
+from tsopt.optim.multicriteria import criteria_at_many
 from tsopt.optim import DesignProblem, OptimizationResult, minimize_lockstep, psi_at_many
 from tsopt.params import GROUPS, DesignSpace, design_parameters
 from tsopt.report import StudyReport, best_per_concept
@@ -35,7 +36,7 @@ from tsopt.rundir import (
     save_checkpoint,
     stored_config,
 )
-from tsopt.sensitivity import check_sensitivity
+from tsopt.optim.gradients import check_sensitivity
 from tsopt.termination import pending
 from tsopt.tracking import (
     AbstractTracker,

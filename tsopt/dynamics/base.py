@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tsopt.params import parameter_values
+from tsopt.params import design_parameters
 
 Params = Mapping[str, torch.Tensor]
 
@@ -34,6 +34,30 @@ Params = Mapping[str, torch.Tensor]
 def namespace(x) -> ModuleType:
     """``numpy`` for numpy arrays, ``torch`` for tensors: the namespace a right-hand side uses."""
     return np if isinstance(x, np.ndarray) else torch
+
+
+def scalar(v):
+    """``v`` as a Python float where it is one real value for the whole batch on the CPU (a 0-d
+    tensor or array: a constant not varied per member), a traced kernel input as its scalar node,
+    else ``v`` itself (a per-member tensor, a CUDA tensor, or anything inside ``torch.compile``).
+
+    Models read their constants (:meth:`AbstractSystem.constants`) through it where a Python
+    number and a tensor would compute differently: torch evaluates ``float / tensor`` as
+    ``reciprocal(tensor) * float`` but ``tensor / tensor`` as a true division, and ``math.cos``
+    and a 0-d ``torch.cos`` may differ in the last bit. So a model written with attribute
+    constants and rewritten to read them through ``p`` computes the same numbers bit for bit,
+    while the constants stay run-time inputs of the compiled kernels.
+    """
+    if isinstance(v, torch.Tensor):
+        if v.ndim or v.is_complex() or v.requires_grad or v.device.type != "cpu" or torch.compiler.is_compiling():
+            return v
+        return float(v)
+    if isinstance(v, np.ndarray):
+        if v.ndim == 0 and v.dtype.kind == "f":
+            return float(v)
+        if v.dtype == object and v.shape == (1,):  # a traced kernel input: its one scalar node
+            return v[0]
+    return v
 
 
 def stack_last(xp: ModuleType, arrays):
@@ -71,15 +95,48 @@ class AbstractSystem(nn.Module, abc.ABC):
                 f"{type(self).__name__} has no state '{name}'; states: {list(self.state_names)}"
             ) from None
 
+    def constants(self) -> dict[str, float]:
+        """The model's named constants (not design variables: masses, stiffnesses, start angles,
+        offsets) that :meth:`prepare`, :meth:`rhs` and :meth:`initial_state` read from their
+        parameters ``p`` instead of from attributes. They are run-time inputs of the compiled
+        kernels, so a new value compiles nothing (only a new structure does), and each may be
+        given per batch member: ``simulate(model, params={"k1": torch.tensor([0.9, 1.0, 1.1])})``.
+        Default: none (a constant read from an attribute is compiled into the kernel)."""
+        return {}
+
+    def constant_names(self) -> tuple[str, ...]:
+        """The names of :meth:`constants`."""
+        return tuple(self.constants())
+
     def values(self, overrides: Params | None = None) -> dict[str, torch.Tensor]:
-        """Physical values of all design parameters, ``overrides`` taking precedence."""
-        return parameter_values(self, overrides)
+        """Physical values of all design parameters and constants (0-d float64 tensors on the
+        parameters' device), ``overrides`` (each 0-d or ``(B,)``) taking precedence.
+
+        Raises:
+            KeyError: for an override that names neither a design parameter nor a constant.
+        """
+        values: dict[str, torch.Tensor] = dict(design_parameters(self))
+        device = next(iter(values.values())).device if values else None
+        for k, v in self.constants().items():
+            if k in values:
+                raise ValueError(f"{type(self).__name__}: constant '{k}' has the name of a design parameter")
+            values[k] = torch.tensor(float(v), dtype=torch.float64, device=device)
+        if overrides:
+            unknown = set(overrides) - set(values)
+            if unknown:
+                raise KeyError(
+                    f"unknown design parameter(s) or constant(s) {sorted(unknown)}; design parameters: "
+                    f"{sorted(design_parameters(self))}, constants: {sorted(self.constants())}"
+                )
+            values.update(overrides)
+        return values
 
     def prepare(self, p: Params) -> dict[str, torch.Tensor]:
-        """Quantities derived from the design once per solve (e.g. spring rest length).
+        """Quantities derived from the design and the constants once per solve (e.g. a spring's
+        rest length), each a tensor, 0-d or one value per batch member.
 
         The result is what :meth:`rhs` and :meth:`initial_state` receive. The default passes
-        the design parameters through.
+        the design parameters and constants through.
         """
         return dict(p)
 

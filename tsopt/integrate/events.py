@@ -1,23 +1,24 @@
-"""Final conditions, eq. (3): the simulation ends where ``H_end(t, x, p) = 0``.
+"""Simulations that end at a final condition, eq. (3): where ``H_end(t, x, p) = 0``.
 
-A final condition is a scalar function ``H(t, x, p)`` of time, state and prepared parameters
-and a count: the simulation of each batch member ends at the ``count``-th root of ``H`` (in a
-chosen direction), and psi of eq. (6) is evaluated there, at that member's own ``t_end``. The
-gradient includes how ``t_end`` moves with the design (implicit function theorem):
+The final conditions themselves are data (:mod:`tsopt.criteria.final`): ``H(t, x, p)`` and a
+count; the simulation of each batch member ends at the ``count``-th root of ``H`` (in a chosen
+direction), and psi of eq. (6) is evaluated there, at that member's own ``t_end``. The gradient
+includes how ``t_end`` moves with the design (implicit function theorem):
 
     d t_e / d p = -(H_x . dx/dp + H_p) / (H_t + H_x . f)                  at t_e,
     d psi / d p = d psi / d p |_(t fixed) + (G_t + G_x . f + sum F) d t_e / d p.
 
-How a simulation with a final condition runs (:func:`simulate_until`):
+How a simulation with a final condition runs (:func:`solve_until`):
 
-1. *Event search*: scipy's stepper (``solver.method``, DOP853 for torchdiffeq methods) on the
-   whole batch, state and criterion integrals, ``H`` watched on every step at 4 points of the
-   step's dense output (so two roots in one long step are not missed), the ``count``-th root
-   per member refined on the dense output (Illinois), until every member has its event or
-   ``system.t_end`` (the horizon) is reached. This pass also gives the outputs at ``t_eval``.
+1. *Event search*: scipy's stepper (``solver.method``, DOP853 for torchdiffeq methods; the scipy
+   backend's :meth:`~tsopt.integrate.backends.ScipyBackend.stepper`) on the whole batch, state and
+   criterion integrals, ``H`` watched on every step at 4 points of the step's dense output (so two
+   roots in one long step are not missed), the ``count``-th root per member refined on the dense
+   output (Illinois), until every member has its event or ``system.t_end`` (the horizon) is
+   reached. This pass also gives the outputs at ``t_eval``.
 2. *Final solve*: time rescaled to ``s = t / T`` per member, ``dx/ds = T f(T s, x, p)``, so
    that one batched solve over ``s in [0, 1]`` takes every member to its own ``T``, on any
-   backend with any gradient method (``T`` is a per-member parameter of the rescaled model).
+   backend with any gradient method (``T`` is a per-member constant of the rescaled model).
 3. *Newton step and implicit function theorem*: ``dt = -H / (dH/dt)`` at the final solve's end
    makes ``t_end`` and psi consistent with the final solve's own trajectory (so the event
    search's interpolation error enters psi only at second order), and the terms above give
@@ -29,251 +30,40 @@ makes the member a failed design with a reason (psi NaN; optimizers see their fa
 penalty), ``"horizon"`` evaluates psi at ``system.t_end`` instead (continuous where the event
 time reaches the horizon, with a kink in the gradient there).
 
-Like right-hand sides and criteria, ``H`` must be complex-analytic (the complex step). Under a
-final condition the right-hand side receives ``t`` as a ``(B,)`` array (each member's own time):
-a model whose right-hand side, or a criterion whose integrand, uses the time must broadcast it per
-member (the tether does, for its reference orbit; ``tests/test_events.py`` runs it until the payload
-reaches a depth). A fixed step (``options={"step_size": h}``) stays a step of at most ``h`` seconds.
+Under a final condition the right-hand side receives ``t`` as a ``(B,)`` array (each member's own
+time): a model whose right-hand side, or a criterion whose integrand, uses the time must
+broadcast it per member (the tether does, for its reference orbit; ``tests/test_events.py`` runs
+it until the payload reaches a depth). A fixed step (``options={"step_size": h}``) stays a step of
+at most ``h`` seconds.
 """
 
 from __future__ import annotations
 
-import abc
 import dataclasses
-import math
-import time
-from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.integrate
 import torch
 
-from tsopt.criteria import AbstractCriterion, NonSmoothCriterion
+from tsopt.criteria import AbstractCriterion, AbstractFinalCondition, NonSmoothCriterion
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.integrate.backends import NONFINITE_START, Extended, _blas, _BudgetSpent, _deadline, to_numpy
-from tsopt.integrate.forward import COMPLEX_STEP, ForwardSensitivity, complex_directions
-from tsopt.integrate.methods import Adjoint, Backprop, NoGradient, get_gradient_method
+from tsopt.integrate.backends import ScipyBackend
+from tsopt.integrate.ode import COMPLEX_STEP, Budget, BudgetSpent, batch_size, single_blas_thread, to_numpy
+from tsopt.integrate.sensitivities import (
+    AbstractGradientMethod,
+    Adjoint,
+    Backprop,
+    ForwardSensitivity,
+    NoGradient,
+    complex_directions,
+)
 from tsopt.integrate.solver import SCIPY_METHODS, Solver
+from tsopt.integrate.trajectory import Trajectory, solve
 
 #: The rescaled model's per-member horizon ``T`` (s), a prepared parameter no model can name.
 _T = "__t_event"
 #: Points per step at which ``H`` is watched (sign changes between them are roots).
 _WATCH = 4
-DIRECTIONS = {"both": 0, "rising": 1, "falling": -1}
-#: how ``describe`` names a direction
-_WAY = {0: "", 1: "rising ", -1: "falling "}
-IF_MISSING = ("fail", "horizon")
-#: Names an expression may use besides ``t``, the states and the parameters (complex-analytic).
-_FUNCTIONS: dict[str, object] = {
-    "sqrt": torch.sqrt, "exp": torch.exp, "log": torch.log, "sin": torch.sin, "cos": torch.cos,
-    "tan": torch.tan, "tanh": torch.tanh, "arctan": torch.atan, "pi": math.pi,
-}
-
-
-def _ordinal(k: int) -> str:
-    return f"{k}{'th' if 10 <= k % 100 <= 20 else {1: 'st', 2: 'nd', 3: 'rd'}.get(k % 10, 'th')}"
-
-
-class AbstractFinalCondition(abc.ABC):
-    """``H_end(t, x, p) = 0`` of eq. (3): the simulation ends at the ``count``-th root of ``H``.
-
-    Args:
-        count: which root ends the simulation (1: the first), counted from ``t = 0``; a zero of
-            ``H`` at the start itself is not a root.
-        direction: ``"both"`` (any sign change), ``"rising"`` (``H`` from negative to
-            positive) or ``"falling"``; ``0``, ``1``, ``-1`` as scipy's ``event.direction``.
-        if_missing: what fewer than ``count`` roots before ``system.t_end`` mean: ``"fail"`` (a
-            failed design with a reason) or ``"horizon"`` (psi at ``system.t_end``).
-    """
-
-    def __init__(self, count: int = 1, direction: str | int = "both", if_missing: str = "fail") -> None:
-        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-            raise ValueError(f"final condition: count={count!r} must be an integer >= 1 (which root ends the simulation)")
-        if direction in DIRECTIONS:
-            direction = DIRECTIONS[direction]
-        if direction not in (0, 1, -1) or isinstance(direction, bool):
-            raise ValueError(f"final condition: direction={direction!r} is unknown; allowed: {list(DIRECTIONS)} or 0, 1, -1")
-        if if_missing not in IF_MISSING:
-            raise ValueError(f"final condition: if_missing={if_missing!r} is unknown; allowed: {list(IF_MISSING)} (fail: a "
-                             "failed design; horizon: psi at system.t_end)")
-        self.count, self.direction, self.if_missing = count, int(direction), if_missing
-
-    def bind(self, system: AbstractSystem) -> None:  # noqa: B027 - an optional hook, like AbstractCriterion.bind
-        """Resolve system-dependent data (state indices). Default: nothing."""
-
-    @abc.abstractmethod
-    def __call__(self, t, x: torch.Tensor, p: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """``H`` ``(B,)`` at times ``t`` (s; a float or ``(B,)``) and states ``x`` ``(B, n)`` (real
-        or complex torch tensors) for the prepared parameters ``p``."""
-
-    @abc.abstractmethod
-    def expression(self) -> str:
-        """``H`` as a formula, for reports."""
-
-    def describe(self) -> str:
-        way = _WAY[self.direction]
-        return f"{_ordinal(self.count)} {way}root of {self.expression()}"
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.describe()!r}, if_missing={self.if_missing!r})"
-
-
-class _StateCondition(AbstractFinalCondition):
-    def __init__(self, state: str, count, direction, if_missing) -> None:
-        super().__init__(count, direction, if_missing)
-        self.state, self.index = str(state), None
-
-    def bind(self, system):
-        self.index = system.state_index(self.state)
-
-    def _x(self, x):
-        if self.index is None:
-            raise RuntimeError(f"{type(self).__name__}: call bind(system) first")
-        return x[..., self.index]
-
-
-class ZeroCrossing(_StateCondition):
-    """The ``count``-th zero crossing of the named state: ``H = x_s``.
-
-    Example: ``ZeroCrossing("theta", count=4)`` ends the pendulum's simulation at the 4th zero
-    crossing of ``theta``.
-    """
-
-    def __init__(self, state: str = "theta", count: int = 1, direction: str | int = "both", if_missing: str = "fail") -> None:
-        super().__init__(state, count, direction, if_missing)
-
-    def __call__(self, t, x, p):
-        return self._x(x)
-
-    def expression(self) -> str:
-        return self.state
-
-    def describe(self) -> str:
-        way = _WAY[self.direction]
-        return f"{_ordinal(self.count)} {way}zero crossing of {self.state}"
-
-
-class StateThreshold(_StateCondition):
-    """The named state reaches ``value``: ``H = x_s - value`` (e.g. a depth or a length).
-
-    Args:
-        state: the state's name. value: the threshold (the state's unit).
-        direction: default ``"both"``; ``"rising"`` waits for ``x_s`` to pass ``value`` upwards.
-        count, if_missing: see :class:`AbstractFinalCondition`.
-    """
-
-    def __init__(self, state: str, value: float, direction: str | int = "both", count: int = 1,
-                 if_missing: str = "fail") -> None:
-        super().__init__(state, count, direction, if_missing)
-        self.value = float(value)
-        if not math.isfinite(self.value):
-            raise ValueError(f"StateThreshold: value={value} must be finite")
-
-    def __call__(self, t, x, p):
-        return self._x(x) - self.value
-
-    def expression(self) -> str:
-        return f"{self.state} - {self.value:g}"
-
-    def describe(self) -> str:
-        way = _WAY[self.direction]
-        return f"{_ordinal(self.count)} {way}crossing of {self.state} = {self.value:g}"
-
-
-class FinalCondition(AbstractFinalCondition):
-    """A general ``H(t, x, p)``: an expression or a callable.
-
-    Args:
-        expr: an expression over ``t`` (s), the state names, the prepared parameter names and
-            ``sqrt exp log sin cos tan tanh arctan pi`` (Python syntax, complex-analytic), e.g.
-            ``"theta_dot"`` or ``"r - 1.2 * r_eq"``.
-        fun: instead: a callable ``fun(t, x, p) -> (B,)`` in torch (``x`` ``(B, n)``, ``p`` the
-            prepared parameters), or its dotted path as a string.
-        count, direction, if_missing: see :class:`AbstractFinalCondition`.
-    """
-
-    def __init__(self, expr: str | None = None, fun: Callable | str | None = None, count: int = 1,
-                 direction: str | int = "both", if_missing: str = "fail") -> None:
-        super().__init__(count, direction, if_missing)
-        if (expr is None) == (fun is None):
-            raise ValueError("FinalCondition needs exactly one of expr='...' or fun=<callable or dotted path>")
-        self.expr, self.fun, self.states = expr, None, ()
-        if expr is not None:
-            try:
-                self._code = compile(str(expr), "<final condition>", "eval")
-            except SyntaxError as err:
-                raise ValueError(f"final condition expr='{expr}' is not a valid expression: {err.msg}") from None
-        else:
-            if isinstance(fun, str):
-                from hydra.utils import get_method
-
-                fun = get_method(fun)
-            if not callable(fun):
-                raise ValueError(f"final condition fun={fun!r} is not callable")
-            self.fun = fun
-
-    def bind(self, system):
-        self.states = tuple(system.state_names)
-        clash = sorted(set(self.states) & (set(_FUNCTIONS) | {"t"}))
-        if clash:
-            raise ValueError(f"final condition: states {clash} of {type(system).__name__} shadow names of expressions")
-
-    def __call__(self, t, x, p):
-        if self.fun is not None:
-            return self.fun(t, x, p)
-        names = {**_FUNCTIONS, **p, "t": t, **{s: x[..., i] for i, s in enumerate(self.states)}}
-        unknown = sorted(set(self._code.co_names) - set(names))
-        if unknown:
-            raise ValueError(f"final condition '{self.expr}' uses {unknown}: not t, states {list(self.states)}, "
-                             f"parameters {sorted(p)} nor functions {sorted(_FUNCTIONS)}")
-        return eval(self._code, {"__builtins__": {}}, names)  # noqa: S307 - names checked above
-
-    def expression(self) -> str:
-        return str(self.expr) if self.expr is not None else getattr(self.fun, "__name__", "H")
-
-
-class UntilEvent(AbstractCriterion):
-    """A criterion of eq. (6) evaluated at a final condition (eq. 3) instead of ``system.t_end``.
-
-    :func:`tsopt.integrate.simulate` (and so :func:`tsopt.value_and_grad`, every
-    :class:`tsopt.DesignProblem` and every optimizer) ends each member's simulation at the
-    condition's root and differentiates through its time. In a config:
-    ``system.final_condition: {_target_: tsopt.ZeroCrossing, state: theta, count: 4}``.
-
-    Args:
-        criterion: psi (a standard-form criterion; non-differentiable ones are refused).
-        condition: the final condition.
-    """
-
-    def __init__(self, criterion: AbstractCriterion, condition: AbstractFinalCondition) -> None:
-        super().__init__()
-        if isinstance(criterion, NonSmoothCriterion):
-            raise ValueError(f"UntilEvent: {type(criterion).__name__} is read off a fixed output grid; a final "
-                             "condition takes a criterion of the standard form, eq. (6)")
-        if not isinstance(condition, AbstractFinalCondition):
-            raise ValueError(f"UntilEvent: condition={condition!r} is not a final condition (tsopt.ZeroCrossing, "
-                             "tsopt.StateThreshold, tsopt.FinalCondition)")
-        self.criterion, self.condition = criterion, condition
-        self.n_integrands = criterion.n_integrands
-
-    def bind(self, system):
-        self.criterion.bind(system)
-        self.condition.bind(system)
-
-    def integrand(self, t, x, xdot, p):
-        return self.criterion.integrand(t, x, xdot, p)
-
-    def forward(self, t_end, x_end, integrals, p):
-        return self.criterion(t_end, x_end, integrals, p)
-
-    def surrogate(self) -> AbstractCriterion:
-        """The wrapped criterion's smooth surrogate (a max-type scalarization's), at the same event."""
-        smooth = self.criterion.surrogate()
-        return self if smooth is self.criterion else UntilEvent(smooth, self.condition)
-
-    def describe(self) -> str:
-        return f"{self.criterion.describe()}, ending at the {self.condition.describe()}"
 
 
 # -- the rescaled model: s = t / T, one horizon per member ------------------------------------
@@ -292,6 +82,9 @@ class _Rescaled(AbstractSystem):
         self.inner = inner
         self.state_names = tuple(inner.state_names)
         self.invalid_reason = inner.invalid_reason
+
+    def constant_names(self):
+        return (*self.inner.constant_names(), _T)
 
     def values(self, overrides=None):
         overrides = dict(overrides or {})
@@ -391,35 +184,22 @@ def _locate(system, criterion, condition, p, B, t_out, solver: Solver) -> _Locat
     n, nf = system.n_state, criterion.n_integrands
     m = n + nf
     pc = {k: v.detach().cpu() for k, v in p.items()}
+    p_np = to_numpy(pc)
     counter = [0]
-    func = Extended(system, criterion, to_numpy(pc), n, counter)
     x0 = system.initial_state(pc).expand(B, n)
     y0 = torch.cat([x0, x0.new_zeros(B, nf)], dim=-1).detach().numpy().astype(np.float64).copy()
     horizon = float(system.t_end)
     method = solver.method if solver.method in SCIPY_METHODS else "DOP853"
-    budget = [20 * int(solver.max_steps)]
-    deadline = _deadline(solver)
-    dead = np.zeros(B, dtype=bool)
-
-    def fun(ti, y):
-        budget[0] -= 1
-        if budget[0] < 0 or (deadline and budget[0] % 256 == 0 and time.perf_counter() > deadline):
-            raise _BudgetSpent
-        with np.errstate(all="ignore"):
-            out = func.forward(ti, y.reshape(B, m))
-        if dead.any():
-            out = np.where(dead[:, None], 0.0, out)
-        return out.reshape(-1)
+    budget = Budget(solver)
+    ode, fun, reasons = ScipyBackend(solver).stepper(system, criterion, pc, y0, horizon, 20 * int(solver.max_steps),
+                                                     budget, counter)
+    dead = fun.dead
 
     def H(t, Y):
         t = torch.from_numpy(np.asarray(t, dtype=np.float64)) if np.ndim(t) else float(t)
         x = torch.from_numpy(np.ascontiguousarray(Y[:, :n]))
         return torch.as_tensor(condition(t, x, pc)).real.expand(B).numpy()
 
-    f0 = fun(0.0, y0.reshape(-1)).reshape(B, m)
-    dead[:] = ~(np.isfinite(y0).all(-1) & np.isfinite(f0).all(-1))
-    y0[dead] = 0.0
-    reasons = [NONFINITE_START if d else "" for d in dead]
     out = None
     if t_out is not None:
         out = np.full((len(t_out), B, m), np.nan)
@@ -427,25 +207,22 @@ def _locate(system, criterion, condition, p, B, t_out, solver: Solver) -> _Locat
     found = np.zeros(B, dtype=bool)
     t_event = np.full(B, np.nan)
     done = dead.copy()
-    if horizon <= 0 or done.all():
+    if ode is None:  # every member dead, or no horizon
         return _Located(t_event, found, reasons, out, counter[0])
     h_prev = H(0.0, y0)
     last = np.where(dead, 0.0, np.sign(h_prev))
     count = np.zeros(B, dtype=int)
     k, direction = condition.count, condition.direction
-    ode = getattr(scipy.integrate, method)(fun, 0.0, y0.reshape(-1), horizon, rtol=solver.rtol, atol=solver.atol)
     steps, fail = 0, ""
-    with _blas().limit(limits=1, user_api="blas"):
+    with single_blas_thread():
         while ode.status == "running" and not done.all():
             steps += 1
             try:
                 if steps > int(solver.max_steps):
-                    raise _BudgetSpent
+                    raise BudgetSpent
                 message = ode.step()
-            except _BudgetSpent:
-                spent = "wall-time" if deadline and time.perf_counter() > deadline else "step"
-                key = f"solver.max_wall_s={solver.max_wall_s}" if spent == "wall-time" else f"solver.max_steps={solver.max_steps}"
-                fail = f"event search (scipy {method}): {spent} budget spent ({key})"
+            except BudgetSpent:
+                fail = budget.spent(f"event search (scipy {method})")
                 break
             if ode.status == "failed":
                 fail = f"event search (scipy {method}) failed: {message}"
@@ -476,7 +253,7 @@ def _locate(system, criterion, condition, p, B, t_out, solver: Solver) -> _Locat
                 last = np.where(sb != 0, sb, last)
                 ta, ha = float(tb), hb
             h_prev = ha
-            alive = system.valid(Ys[-1][:, :n], func.p)
+            alive = system.valid(Ys[-1][:, :n], p_np)
             if alive is not None:
                 done |= ~np.asarray(alive, dtype=bool)
     if fail:
@@ -520,8 +297,8 @@ def _along_flow(fn, T, x, f, *rest):
     return val.imag / COMPLEX_STEP
 
 
-def simulate_until(system: AbstractSystem, criterion: AbstractCriterion, condition: AbstractFinalCondition,
-                   params, t_eval, solver: Solver, sensitivity, wrt: Sequence[str]):
+def solve_until(system: AbstractSystem, criterion: AbstractCriterion, condition: AbstractFinalCondition,
+                params, t_eval, solver: Solver, method: AbstractGradientMethod) -> Trajectory:
     """:func:`tsopt.integrate.simulate` with a final condition (see the module docstring).
 
     Returns:
@@ -533,19 +310,16 @@ def simulate_until(system: AbstractSystem, criterion: AbstractCriterion, conditi
         with it, ``x`` and ``integrals`` are the event search's values at ``t_eval``, NaN after
         each member's ``t_end``, and ``dx`` is not given.
     """
-    from tsopt.integrate.simulation import Trajectory, _batch_size, simulate
-
     if isinstance(criterion, NonSmoothCriterion):
         raise ValueError(f"{type(criterion).__name__} is read off a fixed output grid; a final condition takes a "
                          "criterion of the standard form, eq. (6)")
-    method = get_gradient_method(sensitivity, solver, wrt)
     if not isinstance(method, (NoGradient, Backprop, Adjoint, ForwardSensitivity)):
         raise ValueError(f"sensitivity={type(method).__name__}: a final condition supports None, 'forward', 'backprop' "
                          "and 'adjoint' (and finite differences of values, sensitivity method 'fd')")
     criterion.bind(system)
     condition.bind(system)
     values = system.values(params)
-    B = _batch_size(values)
+    B = batch_size(values)
     horizon = float(system.t_end)
     ref = next(iter(values.values())) if values else torch.zeros((), dtype=torch.float64)
     t_out = None
@@ -564,8 +338,7 @@ def simulate_until(system: AbstractSystem, criterion: AbstractCriterion, conditi
                     torch.full((B,), horizon, dtype=torch.float64, device=ref.device))
     overrides = dict(params or {})
     overrides[_T] = T
-    tr = simulate(_Rescaled(system), _RescaledCriterion(criterion), overrides, solver=_rescaled_solver(solver, T),
-                  sensitivity=method, wrt=wrt)
+    tr = solve(_Rescaled(system), _RescaledCriterion(criterion), overrides, None, _rescaled_solver(solver, T), method)
 
     # the flow at each member's end, for the Newton step and the time derivatives
     p_real = p0
@@ -634,5 +407,6 @@ def simulate_until(system: AbstractSystem, criterion: AbstractCriterion, conditi
     reasons = [r if bool(fl) else "" for r, fl in zip(reasons, failed.tolist())]
     return Trajectory(
         t=t, x=x, integrals=integrals, psi=psi, failed=failed, reasons=reasons, params=p_real,
-        nfev=tr.nfev + loc.nfev, dpsi=dpsi, dx=dx, t_end=t_end, x_end=x_end, dt_end=dt_end, event=event,
+        nfev=tr.nfev + loc.nfev, path=tr.path, dpsi=dpsi, dx=dx, t_end=t_end, x_end=x_end, dt_end=dt_end, event=event,
+        budget=tr.budget,
     )

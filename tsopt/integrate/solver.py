@@ -17,6 +17,8 @@ TORCHDIFFEQ_METHODS = (
 )
 #: torchdiffeq methods with a compiled step (``compile=True``; tsopt.integrate.torch_compiled)
 COMPILED_METHODS = ("dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun")
+#: how the compiled DOP853 evaluates forward-sensitivity tangents (``Solver.tangents``)
+TANGENTS = ("symbolic", "complex")
 
 
 @dataclass(frozen=True)
@@ -60,6 +62,15 @@ class Solver:
             single design are spread over idle threads (bit for bit the same); the gradients
             are then up to ~3x less accurate at the same rtol (pendulum, rtol 1e-10: 8.6e-7
             against 3.3e-7 relative; experiments/benchmarks/README.md, section 5).
+        tangents: how the compiled DOP853 evaluates forward-sensitivity tangents: ``"symbolic"``
+            (default: the traced model's generated forward-mode code, ``jvp``, or its one-pass
+            form ``dual`` for members of one direction) or ``"complex"`` (the complex step of the
+            values' code, one complex evaluation per direction: the reference ``"symbolic"`` is
+            tested against). A model with an op that has no derivative rule runs the complex
+            step either way (recorded in the trajectory's path).
+        split_directions: with ``control_tangents=False``, solve the tangent directions of a
+            batch smaller than the thread count in groups, one thread each (bit for bit the
+            same values and tangents); False: one solve per member on one thread.
     """
 
     backend: str = "auto"
@@ -72,6 +83,8 @@ class Solver:
     options: Mapping = field(default_factory=dict)
     compile: bool = False
     control_tangents: bool = True
+    tangents: str = "symbolic"
+    split_directions: bool = True
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -96,6 +109,10 @@ class Solver:
             raise ValueError(f"solver.max_wall_s={self.max_wall_s!r} must be a number of seconds > 0, or null")
         if not isinstance(self.control_tangents, bool):
             raise ValueError(f"solver.control_tangents={self.control_tangents!r} must be true or false")
+        if self.tangents not in TANGENTS:
+            raise ValueError(f"solver.tangents={self.tangents!r} is unknown; allowed: {list(TANGENTS)}")
+        if not isinstance(self.split_directions, bool):
+            raise ValueError(f"solver.split_directions={self.split_directions!r} must be true or false")
         if not isinstance(self.compile, bool):
             raise ValueError(f"solver.compile={self.compile!r} must be true or false")
         if self.compile and (self.backend != "torchdiffeq" or self.method not in COMPILED_METHODS or self.options):

@@ -346,17 +346,19 @@ def _jvp_leaf(name: str, i: int) -> str:
     return f"p[0, {i}]" if name == "p" else _leaf(name, i)
 
 
-def _chain_rules(graph: _Graph, outputs: list):
+def _chain_rules(graph: _Graph, outputs: list, constants: frozenset = frozenset()):
     """``(needed, live, rules)`` of ``outputs``: the reachable nodes in order, those carrying a
     tangent, and each one's chain rule (:func:`_partials`; its new factor nodes join the graph,
-    hash-consed, so a second call finds the same nodes). None where an op has no rule."""
+    hash-consed, so a second call finds the same nodes). None where an op has no rule. The
+    parameter leaves ``p[i]`` with ``i`` in ``constants`` carry no tangent (the model's constants:
+    no design parameter moves them), nor does the time."""
     needed = sorted(_reachable(graph, outputs))
     live: set[int] = set()
     rules: dict[int, list] = {}
     for i in needed:
         op, args = graph.nodes[i]
         if op == "leaf":
-            if args[0] != "t":
+            if args[0] != "t" and not (args[0] == "p" and args[1] in constants):
                 live.add(i)
             continue
         if op in _NO_TANGENT or not any(isinstance(a, Sym) and a.id in live for a in args):
@@ -391,7 +393,7 @@ def _tangent(graph: _Graph, i: int, live: set[int], rules: dict, dn: dict[int, s
     return "".join(_term(sign, f, dn[a.id], names, k == 0) for k, (a, sign, f) in enumerate(terms))
 
 
-def _dual_source(graph: _Graph, outputs: list, n: int, nf: int) -> str | None:
+def _dual_source(graph: _Graph, outputs: list, n: int, nf: int, constants: frozenset = frozenset()) -> str | None:
     """Source of ``dual(t, s, p, out)``: :func:`_jvp_source`'s function for one direction
     (``p`` is ``(2, n_p)``), emitted in one pass, each node's tangent right after its value
     (and its factors), as dual numbers are. ``jvp`` computes every value and factor first and
@@ -399,7 +401,7 @@ def _dual_source(graph: _Graph, outputs: list, n: int, nf: int) -> str | None:
     the stack: the 20-bead tether's jvp costs 3.7x its values with one direction); here a value
     dies when its last value and tangent use is past. Same statements, same arithmetic: the
     output equals ``jvp``'s with one direction bit for bit (tested)."""
-    chain = _chain_rules(graph, outputs)
+    chain = _chain_rules(graph, outputs, constants)
     if chain is None:
         return None
     needed, live, rules = chain
@@ -433,7 +435,7 @@ def _dual_source(graph: _Graph, outputs: list, n: int, nf: int) -> str | None:
     return "\n".join(body)
 
 
-def _jvp_source(graph: _Graph, outputs: list, n: int, nf: int) -> str | None:
+def _jvp_source(graph: _Graph, outputs: list, n: int, nf: int, constants: frozenset = frozenset()) -> str | None:
     """Source of ``jvp(t, s, p, out)``: the values and the tangents of ``outputs`` in real
     arithmetic, in the layout of the kernel's forward-sensitivity right-hand side.
 
@@ -444,7 +446,7 @@ def _jvp_source(graph: _Graph, outputs: list, n: int, nf: int) -> str | None:
     chain-rule factor (cos(x) for d sin(x), 1 / b for d(a / b)) are computed once, the tangent
     loop over the directions is products and sums. None where an op has no rule.
     """
-    chain = _chain_rules(graph, outputs)
+    chain = _chain_rules(graph, outputs, constants)
     if chain is None:
         return None
     needed, live, rules = chain
@@ -474,20 +476,29 @@ class TracedModel:
     into ``out``; ``valid(s, p)`` is the model's domain test (``True`` where it has none).
     :attr:`jvp_source` is the forward-mode derivative of ``ext`` (see :func:`_jvp_source`).
 
+    Every prepared parameter is a run-time input ``p[i]`` of the code, the model's constants
+    included, so one compiled kernel serves every value of them: only the structure (the
+    operations) is in the source.
+
     Attributes:
         source: Python source of both functions (numba-compilable; ``np`` is numpy).
         keys: the prepared parameter names in the order of ``p``.
+        constants: the keys that carry no tangent (no design parameter moves them).
         n, nf: state and integrand sizes.
-        digest: sha1 of ``source`` (the compile cache key; ``jvp_source`` is a function of
-            the same graph).
+        digest: sha1 of ``source`` and ``constants`` (the compile cache key; the forward-mode
+            code is a function of the same graph and constants).
 
     Args:
-        jvp: a function returning :attr:`jvp_source`, called on first use (None: no jvp).
+        jvp, dual: functions returning :attr:`jvp_source` / :attr:`dual_source`, called on first
+            use (None: no forward-mode code).
     """
 
-    def __init__(self, source: str, keys: list[str], n: int, nf: int, jvp=None, dual=None) -> None:
+    def __init__(self, source: str, keys: list[str], n: int, nf: int, jvp=None, dual=None,
+                 constants: frozenset = frozenset()) -> None:
         self.source, self.keys, self.n, self.nf = source, keys, n, nf
-        self.digest = hashlib.sha1(source.encode()).hexdigest()
+        self.constants = frozenset(constants)
+        tag = "" if not self.constants else "\n# constants: " + ",".join(k for k in keys if k in self.constants)
+        self.digest = hashlib.sha1((source + tag).encode()).hexdigest()
         self._jvp, self._dual = jvp, dual
 
     @functools.cached_property
@@ -516,8 +527,13 @@ class TracedModel:
         return torch.stack(cols, dim=-1)
 
 
-def trace(system, criterion, p: Mapping[str, torch.Tensor]) -> TracedModel:
+def trace(system, criterion, p: Mapping[str, torch.Tensor], constants=()) -> TracedModel:
     """Trace ``system.rhs``, ``criterion.integrand`` and ``system.valid`` at parameters ``p``.
+
+    Args:
+        system, criterion: the model and its bound criterion.
+        p: the prepared parameters (each a tensor, 0-d or one value per design).
+        constants: names in ``p`` that no design parameter moves (their leaves carry no tangent).
 
     Raises:
         TraceError: when a prepared parameter is not a scalar per design, or the model uses
@@ -527,6 +543,8 @@ def trace(system, criterion, p: Mapping[str, torch.Tensor]) -> TracedModel:
     extra = [k for k in p if k not in keys]
     if extra:
         raise TraceError(f"prepared parameters {extra} are not scalars per design")
+    const = frozenset(k for k in keys if k in set(constants))
+    const_idx = frozenset(i for i, k in enumerate(keys) if k in const)
     n, nf = system.n_state, criterion.n_integrands
     g = _Graph()
     t = g.node("leaf", "t", 0)
@@ -553,5 +571,5 @@ def trace(system, criterion, p: Mapping[str, torch.Tensor]) -> TracedModel:
         body += vlines
         body.append("    return " + " and ".join(f"({_expr(g, o, vnames)})" for o in okl))
     source = "import numpy as np\n\n\n" + "\n".join(body) + "\n"
-    return TracedModel(source, keys, n, nf, jvp=lambda: _jvp_source(g, outs, n, nf),
-                       dual=lambda: _dual_source(g, outs, n, nf))
+    return TracedModel(source, keys, n, nf, jvp=lambda: _jvp_source(g, outs, n, nf, const_idx),
+                       dual=lambda: _dual_source(g, outs, n, nf, const_idx), constants=const)

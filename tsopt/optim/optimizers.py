@@ -31,9 +31,9 @@ from scipy.optimize import (
 )
 from scipy.stats import qmc
 
-from tsopt.constraints import VIOLATION_TOL
-from tsopt.hessian import METHODS as HESSIAN_METHODS
-from tsopt.hessian import resolve as resolve_hessian
+from tsopt.optim.constraints import VIOLATION_TOL
+from tsopt.optim.hessian import METHODS as HESSIAN_METHODS
+from tsopt.optim.hessian import resolve as resolve_hessian
 from tsopt.optim.problem import DesignProblem, evaluate_many
 from tsopt.optim.result import OptimizationResult
 

@@ -6,7 +6,7 @@ import math
 
 import torch
 
-from tsopt.dynamics.base import AbstractStandardFormSystem, Params, namespace, stack_last
+from tsopt.dynamics.base import AbstractStandardFormSystem, Params, namespace, scalar, stack_last
 from tsopt.dynamics.control import sliding_mode_acceleration
 from tsopt.params import ParamSpec, make_parameter, positive
 
@@ -106,7 +106,8 @@ class ElasticPendulum(AbstractStandardFormSystem):
         self.W_ini = positive("pendulum", "W_ini", W_ini)  # N m
         self.t_end = positive("pendulum", "t_end", t_end)  # s
         self.r_min = positive("pendulum", "r_min", r_min)  # m
-        self.theta0 = math.radians(float(theta0_deg))  # rad
+        self.theta0_deg = float(theta0_deg)  # deg
+        self.theta0 = math.radians(self.theta0_deg)  # rad
         if r0_branch not in ("compressed", "stretched"):
             raise ValueError(
                 f"pendulum: r0_branch='{r0_branch}' is unknown; allowed: compressed, stretched"
@@ -140,20 +141,31 @@ class ElasticPendulum(AbstractStandardFormSystem):
             raise ValueError(f"pendulum: damping d must stay >= 0 over its bounds; got d.lower={self.d.lower.item()}")
 
     # -- scenario -------------------------------------------------------------------------
+    def constants(self) -> dict[str, float]:
+        """``m`` (kg), ``g`` (m/s^2), ``theta0_deg`` (deg), ``r_eq`` (m), ``W_ini`` (N m), ``r_min`` (m):
+        run-time inputs of the compiled kernels, each may be given per batch member."""
+        return {"m": self.m, "g": self.g, "theta0_deg": self.theta0_deg, "r_eq": self.r_eq, "W_ini": self.W_ini,
+                "r_min": self.r_min}
+
     def prepare(self, p: Params) -> dict[str, torch.Tensor]:
         c, d = p["c"], p["d"]
+        m, g, r_eq = scalar(p["m"]), scalar(p["g"]), scalar(p["r_eq"])
+        theta0 = scalar(p["theta0_deg"])
+        theta0 = math.radians(theta0) if isinstance(theta0, float) else theta0 * (math.pi / 180.0)
         return {
             "c": c, "d": d, "k": p["k"],
-            "l0": self.r_eq - self.m * self.g / c,  # eq. (41)
-            "c_m": c / self.m, "d_m": d / self.m,  # per unit mass, for rhs
+            "l0": r_eq - m * g / c,  # eq. (41)
+            "c_m": c / m, "d_m": d / m,  # per unit mass, for rhs
+            "m": p["m"], "g": p["g"], "r_eq": p["r_eq"], "W_ini": p["W_ini"], "r_min": p["r_min"],
+            "theta0": torch.as_tensor(theta0, dtype=torch.float64, device=p["m"].device),  # rad
         }
 
-    def _spring_at_equilibrium(self, c):
+    def _spring_at_equilibrium(self, c, m, g):
         """Spring energy stored at the equilibrium, ``(m g)^2 / (2 c)`` (N m), under the
         literal reading; zero when energies are measured from the equilibrium."""
         if self.W_ini_reading == "above_equilibrium":
             return 0.0 * c
-        return (self.m * self.g) ** 2 / (2.0 * c)
+        return (m * g) ** 2 / (2.0 * c)
 
     def c_min(self) -> float:
         """Smallest stiffness (N/m) for which a start with energy ``W_ini`` exists."""
@@ -163,39 +175,40 @@ class ElasticPendulum(AbstractStandardFormSystem):
         # discriminant a^2 - 2 c (a r_eq - W_ini) - (m g)^2 >= 0
         return max(((self.m * self.g) ** 2 - a * a) / (2.0 * (self.W_ini - a * self.r_eq)), 0.0)
 
-    def delta_r(self, c: torch.Tensor) -> torch.Tensor:
-        """``dr`` of eq. (42) for stiffness ``c`` (N/m); see the class docstring."""
-        a = self.m * self.g * (1.0 - math.cos(self.theta0))
-        disc = a * a - 2.0 * c * (a * self.r_eq + self._spring_at_equilibrium(c) - self.W_ini)
+    def delta_r(self, p: Params) -> torch.Tensor:
+        """``dr`` of eq. (42) for the prepared parameters ``p`` (stiffness ``c`` and the
+        constants); see the class docstring."""
+        c, m, g, theta0 = p["c"], scalar(p["m"]), scalar(p["g"]), scalar(p["theta0"])
+        a = m * g * (1.0 - (math.cos(theta0) if isinstance(theta0, float) else torch.cos(theta0)))
+        disc = a * a - 2.0 * c * (a * scalar(p["r_eq"]) + self._spring_at_equilibrium(c, m, g) - scalar(p["W_ini"]))
         sign = 1.0 if self.r0_branch == "compressed" else -1.0
         return (a + sign * torch.sqrt(disc)) / c
 
     def initial_state(self, p: Params) -> torch.Tensor:
-        c = p["c"]
-        r0 = self.r_eq - self.delta_r(c)  # eq. (42)
-        shape = torch.broadcast_shapes(c.shape, p["d"].shape, p["k"].shape)
+        r0 = scalar(p["r_eq"]) - self.delta_r(p)  # eq. (42)
+        shape = torch.broadcast_shapes(*(v.shape for v in p.values()))
         r0 = r0.expand(shape) if shape else r0.reshape(1)
         zero = torch.zeros_like(r0)
-        theta0 = zero + self.theta0  # eqs. (36)-(38)
+        theta0 = zero + p["theta0"]  # eqs. (36)-(38)
         return torch.stack([theta0, r0, zero, zero], dim=-1).reshape(-1, 4)
 
     # -- equations of motion, eq. (33) ----------------------------------------------------
     def mass_matrix(self, t, y, p):
         xp = namespace(y)
         r = y[..., 1]
-        return xp.stack([self.m * r * r, 0.0 * r + self.m], axis=-1)
+        return xp.stack([p["m"] * r * r, 0.0 * r + p["m"]], axis=-1)
 
     def forces(self, t, y, z, p):
         xp = namespace(y)
         theta, r = y[..., 0], y[..., 1]
         theta_dot, r_dot = z[..., 0], z[..., 1]
         u_dd = sliding_mode_acceleration(p["k"], theta, theta_dot)  # eq. (34)
-        g_eff = self.g - u_dd
+        g_eff = p["g"] - u_dd
         s, co = xp.sin(theta), xp.cos(theta)
-        mr = self.m * r
+        mr = p["m"] * r
         k = xp.stack([2.0 * mr * r_dot * theta_dot, -mr * theta_dot * theta_dot], axis=-1)
         q = xp.stack(
-            [-mr * g_eff * s, self.m * g_eff * co - p["c"] * (r - p["l0"]) - p["d"] * r_dot],
+            [-mr * g_eff * s, p["m"] * g_eff * co - p["c"] * (r - p["l0"]) - p["d"] * r_dot],
             axis=-1,
         )
         return k, q
@@ -206,7 +219,7 @@ class ElasticPendulum(AbstractStandardFormSystem):
         # runs ~10^4 times per simulation, so 21 ops instead of ~45 halve a simulation.
         xp = namespace(x)
         theta, r, theta_dot, r_dot = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
-        g_eff = self.g + p["k"] * theta * theta_dot  # g - u'', eq. (34)
+        g_eff = p["g"] + p["k"] * theta * theta_dot  # g - u'', eq. (34)
         theta_dd = (-2.0 * r_dot * theta_dot - g_eff * xp.sin(theta)) / r
         r_dd = (
             theta_dot * theta_dot * r + g_eff * xp.cos(theta)
@@ -215,7 +228,7 @@ class ElasticPendulum(AbstractStandardFormSystem):
         return stack_last(xp, [theta_dot, r_dot, theta_dd, r_dd])
 
     def valid(self, x, p):
-        return x[..., 1] > self.r_min
+        return x[..., 1] > p["r_min"]
 
     # -- diagnostics ----------------------------------------------------------------------
     def energy(self, x: torch.Tensor, p: Params) -> torch.Tensor:
@@ -227,10 +240,10 @@ class ElasticPendulum(AbstractStandardFormSystem):
         ``W_ini`` at the initial state.
         """
         theta, r, theta_dot, r_dot = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
-        c, l0 = p["c"], p["l0"]
-        kinetic = 0.5 * self.m * (r_dot * r_dot + r * r * theta_dot * theta_dot)
-        gravity = self.m * self.g * (self.r_eq - r * namespace(x).cos(theta))
+        c, l0, m = p["c"], p["l0"], p["m"]
+        kinetic = 0.5 * m * (r_dot * r_dot + r * r * theta_dot * theta_dot)
+        gravity = m * p["g"] * (p["r_eq"] - r * namespace(x).cos(theta))
         spring = 0.5 * c * (r - l0) ** 2
         if self.W_ini_reading == "above_equilibrium":
-            spring = spring - 0.5 * c * (self.r_eq - l0) ** 2
+            spring = spring - 0.5 * c * (p["r_eq"] - l0) ** 2
         return kinetic + gravity + spring

@@ -149,16 +149,22 @@ class TunedMassDamper(AbstractStandardFormSystem):
             )
 
     # -- scenario -------------------------------------------------------------------------
+    def constants(self) -> dict[str, float]:
+        """``mass_ratio`` (-), ``m1`` (kg), ``k1`` (N/m): run-time inputs of the compiled kernels, each
+        may be given per batch member (the absorber mass ``m2 = mass_ratio m1`` follows)."""
+        return {"mass_ratio": self.mass_ratio, "m1": self.m1, "k1": self.k1}
+
     def prepare(self, p: Params) -> dict[str, torch.Tensor]:
-        k_a, c_a, g = p["k_a"], p["c_a"], p["g"]
+        k_a, c_a, g, m1 = p["k_a"], p["c_a"], p["g"], p["m1"]
         return {
             "k_a": k_a, "c_a": c_a, "g": g,
-            "g_m1": g / self.m1,  # per unit mass, for rhs
+            "g_m1": g / m1,  # per unit mass, for rhs
+            "m1": m1, "m2": p["mass_ratio"] * m1, "k1": p["k1"],
         }
 
     def initial_state(self, p: Params) -> torch.Tensor:
         # x1 = x2 = 0, x1' = 1 m/s, x2' = 0 for every design: (B, 4) real
-        shape = torch.broadcast_shapes(p["k_a"].shape, p["c_a"].shape, p["g"].shape)
+        shape = torch.broadcast_shapes(*(v.shape for v in p.values()))
         B = shape[0] if shape else 1
         x0 = torch.zeros(B, 4, dtype=torch.float64, device=p["k_a"].device)
         x0[:, 2] = 1.0
@@ -168,7 +174,7 @@ class TunedMassDamper(AbstractStandardFormSystem):
     def mass_matrix(self, t, y, p):
         xp = namespace(y)
         zero = 0.0 * y[..., 0]
-        return xp.stack([zero + self.m1, zero + self.m2], axis=-1)
+        return xp.stack([zero + p["m1"], zero + p["m2"]], axis=-1)
 
     def forces(self, t, y, z, p):
         xp = namespace(y)
@@ -177,7 +183,7 @@ class TunedMassDamper(AbstractStandardFormSystem):
         coupling = p["k_a"] * (x1 - x2) + p["c_a"] * (v1 - v2)  # N: on the absorber; minus it on the primary
         u = -p["g"] * v1  # active velocity feedback
         k = xp.stack([0.0 * x1, 0.0 * x1], axis=-1)
-        q = xp.stack([-self.k1 * x1 - coupling + u, coupling], axis=-1)
+        q = xp.stack([-p["k1"] * x1 - coupling + u, coupling], axis=-1)
         return k, q
 
     def rhs(self, t, x, p):
@@ -186,8 +192,8 @@ class TunedMassDamper(AbstractStandardFormSystem):
         xp = namespace(x)
         x1, x2, v1, v2 = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
         coupling = p["k_a"] * (x1 - x2) + p["c_a"] * (v1 - v2)  # N
-        a1 = (-self.k1 * x1 - coupling) / self.m1 - p["g_m1"] * v1
-        a2 = coupling / self.m2
+        a1 = (-p["k1"] * x1 - coupling) / p["m1"] - p["g_m1"] * v1
+        a2 = coupling / p["m2"]
         return stack_last(xp, [v1, v2, a1, a2])
 
     # -- diagnostics ----------------------------------------------------------------------
@@ -197,7 +203,7 @@ class TunedMassDamper(AbstractStandardFormSystem):
         ``c_a = g = 0`` (``dE/dt = -c_a (x1' - x2')^2 - g x1'^2``)."""
         x1, x2, v1, v2 = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
         d = x1 - x2
-        return 0.5 * (self.m1 * v1 * v1 + self.m2 * v2 * v2 + self.k1 * x1 * x1 + p["k_a"] * d * d)
+        return 0.5 * (p["m1"] * v1 * v1 + p["m2"] * v2 * v2 + p["k1"] * x1 * x1 + p["k_a"] * d * d)
 
     def h2_optimum(self) -> dict[str, float]:
         """Warburton's closed-form optimum ``{"k_a", "c_a"}`` (N/m, N s/m) for this mass ratio,

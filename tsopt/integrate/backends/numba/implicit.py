@@ -1,6 +1,6 @@
 """scipy's implicit methods (Radau, BDF) on the compiled right-hand side and its exact sparse Jacobian.
 
-Why (issue 11): on the tether, DOP853's step is held at the stability limit of the chain's
+Why: on the tether, DOP853's step is held at the stability limit of the chain's
 damped top mode from n ~ 50 on, whose rate grows as n^2, so its cost per simulated second grows
 ~n^3 there (x207 from n = 10 to 100, ``experiments/benchmarks/tss_scaling.py``). An implicit
 method's step is set by accuracy instead. scipy's ``Radau`` and ``BDF`` are well-kept
@@ -33,7 +33,10 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
-from tsopt.integrate import compiled
+from tsopt.integrate.backends.base import AbstractBackend
+from tsopt.integrate.backends.numba import kernels
+from tsopt.integrate.backends.scipy_ivp import solve_members
+from tsopt.integrate.ode import Outcome, SolvePath, Task, single_blas_thread, tangent_rows
 from tsopt.integrate.trace import TracedModel
 
 #: the implicit methods this path runs (scipy.integrate.solve_ivp's names)
@@ -45,7 +48,10 @@ class _Model:
     and its coloring (found once per model, at the first member's start)."""
 
     def __init__(self, traced: TracedModel) -> None:
-        self.module = compiled.functions(traced)
+        if traced.jvp_source is None:
+            raise ValueError("the implicit methods need the generated forward-mode code (an op of this model has no "
+                             "derivative rule)")
+        self.module = kernels.load(traced, "symbolic")
         self.n, self.nf = traced.n, traced.nf
         self.m1 = self.n + self.nf
         self.rows = self.cols = self.color = None
@@ -129,7 +135,7 @@ def model(traced: TracedModel) -> _Model:
 
 
 class _Member:
-    """One member's right-hand side for :func:`tsopt.integrate.backends._solve_scipy` (values,
+    """One member's right-hand side for :func:`tsopt.integrate.backends.scipy_ivp.solve_members` (values,
     or ``[x, q, S, S_q]`` with ``h`` tangent directions), frozen outside the model's domain."""
 
     def __init__(self, m: _Model, prows: np.ndarray, pv: np.ndarray, h: int, counter: list) -> None:
@@ -157,32 +163,56 @@ class _Member:
         return sp.block_diag([J, sp.kron(sp.identity(h), J[:n, :n]), sp.csc_matrix((h * nf, h * nf))], format="csc")
 
 
-def solve(traced: TracedModel, forward: bool, Y0: np.ndarray, P: np.ndarray, PV: np.ndarray, t: torch.Tensor,
-          solver, counter: list):
-    """Every member of ``Y0`` ``(B, m)`` solved alone by scipy's ``solver.method`` on the compiled
-    right-hand side; ``P`` the packed parameters (``(B, n_p)``, or the ``(B, h, n_p)`` complex-step
-    rows of forward sensitivities). Returns ``(T, B, m)`` and a reason per member."""
-    from tsopt.integrate.backends import _deadline, _solve_scipy  # backends imports this module
+class NumbaImplicit(AbstractBackend):
+    """scipy's Radau or BDF on the compiled right-hand side and its exact sparse Jacobian, every
+    member alone with its own steps; values and forward tangents (generated forward-mode code).
 
-    m = model(traced)
-    deadline = _deadline(solver)  # solver.max_wall_s bounds the whole batch, as on the compiled DOP853
-    B = Y0.shape[0]
-    outs, reasons = [], []
-    for b in range(B):
-        if forward:
-            prows = compiled.tangent_rows(P[b : b + 1])[0]
-            h = prows.shape[0] - 1
+    Args:
+        solver: the settings (``method`` one of :data:`METHODS`). traced: the model's traced
+            code. note: for the path.
+    """
+
+    name = "numba"
+    kinds = ("values", "forward")
+
+    def __init__(self, solver, traced: TracedModel, note: str = "") -> None:
+        super().__init__(solver, note)
+        self.traced = traced
+
+    def solve(self, task: Task) -> Outcome:
+        solver, traced = self.solver, self.traced
+        B = task.batch
+        if task.kind == "values":
+            P = traced.pack(task.p, B).detach().cpu().numpy()
+            PV = P
+        elif task.kind == "forward":
+            P = traced.pack(task.p, B * task.h).to(torch.complex128).reshape(B, task.h, -1).cpu().numpy()
+            PV = traced.pack(task.p_real, B * task.h).reshape(B, task.h, -1)[:, 0].cpu().numpy()
         else:
-            prows, h = P[b : b + 1].astype(np.float64), 0
-        with np.errstate(all="ignore"):
-            if np.isfinite(Y0[b, : m.m1]).all():
-                m.prepare(float(t[0]), Y0[b, : m.m1], prows[0])
-        member = _Member(m, np.ascontiguousarray(prows), PV[b], h, counter)
-        sol, reason = _solve_scipy(member, torch.from_numpy(Y0[b : b + 1]), t, solver,
-                                   jac=member.jac if m.color is not None else None, deadline=deadline)
-        if sol is None:
-            sol = torch.full((len(t), 1, Y0.shape[1]), float("nan"), dtype=torch.float64)
-        reason = reason[0] if isinstance(reason, list) else reason
-        outs.append(sol[:, 0])
-        reasons.append(reason)
-    return torch.stack(outs, dim=1), reasons
+            raise ValueError(f"the implicit methods do not solve tasks of kind {task.kind!r}")
+        Y0 = np.ascontiguousarray(task.s0.detach().cpu().numpy(), dtype=np.float64)
+        P, PV = np.ascontiguousarray(P), np.ascontiguousarray(PV, dtype=np.float64)
+        m = model(traced)
+        t = task.t
+        outs, reasons = [], []
+        with single_blas_thread():
+            for b in range(B):  # one deadline (task.budget) for the whole batch, as on the compiled DOP853
+                if task.kind == "forward":
+                    prows = tangent_rows(P[b : b + 1])[0]
+                    h = prows.shape[0] - 1
+                else:
+                    prows, h = P[b : b + 1].astype(np.float64), 0
+                with np.errstate(all="ignore"):
+                    if np.isfinite(Y0[b, : m.m1]).all():
+                        m.prepare(float(t[0]), Y0[b, : m.m1], prows[0])
+                member = _Member(m, np.ascontiguousarray(prows), PV[b], h, task.counter)
+                sol, reason = solve_members(member, torch.from_numpy(Y0[b : b + 1]), t, solver, task.budget,
+                                            jac=member.jac if m.color is not None else None)
+                if sol is None:
+                    sol = torch.full((len(t), 1, Y0.shape[1]), float("nan"), dtype=torch.float64)
+                outs.append(sol[:, 0])
+                reasons.append(reason[0])
+        out = torch.stack(outs, dim=1).to(task.s0.device)
+        path = SolvePath("numba", "implicit", solver.method, "", "jvp" if task.kind == "forward" else "", solver.rtol,
+                         solver.atol, self.note)
+        return Outcome(out, reasons, path)

@@ -1,10 +1,11 @@
-"""torchdiffeq's adaptive Runge-Kutta methods with each whole step one ``torch.compile``'d
-function: ``Solver(backend="torchdiffeq", method="dopri8", compile=True)``.
+"""The torch backends: torchdiffeq (``odeint``, ``odeint_adjoint``: autograd, the adjoint, any
+device) and its adaptive Runge-Kutta methods with each whole step one ``torch.compile``'d function
+(``Solver(backend="torchdiffeq", method="dopri8", compile=True)``).
 
-Why not torchdiffeq itself: its dopri8 step is ~40 eager torch operations around 13
+Why compiled steps and not torchdiffeq itself: its dopri8 step is ~40 eager torch operations around 13
 evaluations of the eager right-hand side (~20 operations each), ~4 ms per step for the
-4-state pendulum, nearly all of it per-operation dispatch on tensors of five numbers (issue 9:
-torchdiffeq dopri8 21x the time of scipy's DOP853 on python floats). Compiling only the
+4-state pendulum, nearly all of it per-operation dispatch on tensors of five numbers
+(torchdiffeq dopri8 21x the time of scipy's DOP853 on python floats). Compiling only the
 right-hand side that torchdiffeq calls leaves its step logic in eager torch and saves ~15 %
 (a compiled call still costs ~80 us here); torchode is slower still in eager mode. Here one
 step (all stages, the solution, the error estimate and its norm) is one compiled graph, fused
@@ -12,11 +13,12 @@ by inductor into one kernel of ~6 us, and the adaptive loop runs in Python float
 ``.item()`` per step (what remains, ~150 us per step, is the compiled function's Python
 wrapper).
 
-It is torchdiffeq's method, not a new one: its Butcher tableau, its initial step
-(``_select_initial_step``), its error ratio and norm (RMS over every component of the batch,
+It is torchdiffeq's method, not a new one: its Butcher tableau (copied, with a test that it
+equals torchdiffeq's), its initial step (its ``_select_initial_step``, copied likewise), its error
+ratio and norm (RMS over every component of the batch,
 so a batch shares its steps as in torchdiffeq), its step-size controller (safety 0.9, factors
 0.2 / 10 of ``_optimal_step_size``) and a step landing on every output time, as ``step_t``
-does in :func:`tsopt.integrate.backends._solve_torchdiffeq`. It differs from torchdiffeq by
+does for :class:`TorchdiffeqBackend`. It differs from torchdiffeq by
 rounding, which moves the step sequence a little: psi agrees to the solver's accuracy, not to
 the last digit (measured below 1e-9 relative on the pendulum, against errors of ~1e-8 of
 both against a tight solve).
@@ -40,32 +42,62 @@ the step uncompiled past that, with a warning in the log.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import time
 
 import torch
-from torchdiffeq._impl.misc import _rms_norm, _select_initial_step
-from torchdiffeq._impl.odeint import SOLVERS
+import torchdiffeq
 
+from tsopt.integrate.backends.base import AbstractBackend
+from tsopt.integrate.backends.torch_tableaus import TABLEAUS
+from tsopt.integrate.ode import BudgetSpent, Extended, ExtendedForward, Outcome, SolvePath, Task, nan_states
 from tsopt.integrate.solver import COMPILED_METHODS
 
 #: torchdiffeq's explicit adaptive Runge-Kutta methods this module takes with their tableaus
 METHODS = COMPILED_METHODS
+#: torchdiffeq's adaptive methods, which take the ``max_num_steps`` option
+ADAPTIVE = ("dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun")
 # torchdiffeq's step-size controller defaults (rk_common.RKAdaptiveStepsizeODESolver)
 _SAFETY, _IFACTOR, _DFACTOR = 0.9, 10.0, 0.2
-
-
-def _as_floats(method: str):
-    tab = SOLVERS[method].tableau
-    return (tuple(tab.alpha.tolist()), tuple(tuple(b.tolist()) for b in tab.beta), tuple(tab.c_sol.tolist()),
-            tuple(tab.c_error.tolist()))
-
-
 #: ``{method: (alpha, beta, c_sol, c_error)}`` as Python floats, baked into the compiled step
 #: (torchdiffeq keeps them as tensors, which the compiler cannot read as constants)
-_TABLEAUS = {m: _as_floats(m) for m in METHODS}
-_ORDERS = {m: int(SOLVERS[m].order) for m in METHODS}
+_TABLEAUS = {m: TABLEAUS[m][1:] for m in METHODS}
+_ORDERS = {m: TABLEAUS[m][0] for m in METHODS}
+
+
+def rms_norm(tensor):
+    """torchdiffeq's ``_rms_norm`` (``torchdiffeq/_impl/misc.py``, private), copied."""
+    return tensor.abs().pow(2).mean().sqrt()
+
+
+def select_initial_step(func, t0, y0, order, rtol, atol, norm, f0=None):
+    """torchdiffeq's ``_select_initial_step`` (``torchdiffeq/_impl/misc.py``, private), copied:
+    Hairer, Norsett & Wanner, Solving ODEs I, sec. II.4. Tested to equal torchdiffeq's."""
+    dtype = y0.dtype
+    device = y0.device
+    t_dtype = t0.dtype
+    t0 = t0.to(t_dtype)
+    if f0 is None:
+        f0 = func(t0, y0)
+    scale = atol + torch.abs(y0) * rtol
+    d0 = norm(y0 / scale).abs()
+    d1 = norm(f0 / scale).abs()
+    if d0 < 1e-5 or d1 < 1e-5:
+        h0 = torch.tensor(1e-6, dtype=dtype, device=device)
+    else:
+        h0 = 0.01 * d0 / d1
+    h0 = h0.abs()
+    y1 = y0 + h0 * f0
+    f1 = func(t0 + h0, y1)
+    d2 = torch.abs(norm((f1 - f0) / scale) / h0)
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = torch.max(torch.tensor(1e-6, dtype=dtype, device=device), h0 * 1e-3)
+    else:
+        h1 = (0.01 / max(d1, d2)) ** (1.0 / float(order + 1))
+    h1 = h1.abs()
+    return torch.min(100 * h0, h1).to(t_dtype)
 
 
 class StepFailed(Exception):
@@ -93,7 +125,7 @@ def _combine(y0, dt, coeffs, k):
 
 def extended_rhs(system, criterion, n: int, t, s, p):
     """``[x, q]' = [f, F]`` with members outside the model's domain frozen, as
-    :class:`tsopt.integrate.backends.Extended` evaluates it, less the data-dependent ``if``
+    :class:`tsopt.integrate.ode.Extended` evaluates it, less the data-dependent ``if``
     that skips the freezing when every member is valid (a graph break for the compiler)."""
     x = s[..., :n]
     f = system.rhs(t, x, p)
@@ -113,7 +145,7 @@ def _step(system, criterion, n: int, method: str, t0, dt, y0, f0, p, rtol, atol)
     y1 = _combine(y0, dt, beta[-1], k) if fsal else _combine(y0, dt, c_sol, k)
     err = dt * _weighted(c_err, k)
     tol = atol + rtol * torch.maximum(y0.abs(), y1.abs())
-    return y1, k[-1], _rms_norm(err / tol)
+    return y1, k[-1], rms_norm(err / tol)
 
 
 # One compiled function for every model: the model and criterion are arguments, so dynamo
@@ -162,8 +194,8 @@ def odeint(system, criterion, n: int, p, s0: torch.Tensor, t: torch.Tensor, *, m
     t0 = times[0]
     y, fy = s0, extended_rhs(system, criterion, n, t[0], s0, p)
     with torch.no_grad():  # step sizes are not differentiated, as in torchdiffeq past its first step
-        dt = float(_select_initial_step(lambda ti, yi: extended_rhs(system, criterion, n, ti, yi, p), t[0],
-                                        s0.detach(), order - 1, rtol_t, atol_t, _rms_norm, f0=fy.detach()))
+        dt = float(select_initial_step(lambda ti, yi: extended_rhs(system, criterion, n, ti, yi, p), t[0],
+                                       s0.detach(), order - 1, rtol_t, atol_t, rms_norm, f0=fy.detach()))
     evaluations, n_steps = 2, 0
     out = [s0]
     try:
@@ -203,3 +235,92 @@ def odeint(system, criterion, n: int, p, s0: torch.Tensor, t: torch.Tensor, *, m
         if counter is not None:
             counter[0] += evaluations
     return torch.stack(out)
+
+
+class TorchCompiledBackend(AbstractBackend):
+    """torchdiffeq's adaptive Runge-Kutta method with each step one ``torch.compile``'d graph
+    (:func:`odeint`): values and ``autograd="backprop"`` (AOTAutograd compiles the backward)."""
+
+    name = "torchdiffeq"
+    kinds = ("values",)
+
+    def solve(self, task: Task) -> Outcome:
+        solver = self.solver
+        path = SolvePath("torchdiffeq", "compiled_step", solver.method, "", "", solver.rtol, solver.atol, self.note)
+        if task.autograd not in (None, "backprop"):
+            raise ValueError(f"solver.compile=true runs values and sensitivity=backprop; got {task.autograd!r}")
+        reasons = [""] * task.batch
+        try:
+            with contextlib.nullcontext() if task.autograd == "backprop" else torch.no_grad():
+                out = odeint(
+                    task.system, task.criterion, task.n, task.p, task.s0, task.t, method=solver.method, rtol=solver.rtol,
+                    atol=solver.atol, max_steps=int(solver.max_steps), deadline=task.budget.deadline,
+                    counter=task.counter,
+                )
+        except WallTimeSpent:
+            out, reasons = nan_states(task), [task.budget.spent(f"torchdiffeq {solver.method}")] * task.batch
+        except StepFailed as err:
+            out, reasons = nan_states(task), [f"torchdiffeq {solver.method} (compiled) failed: {err}"] * task.batch
+        return Outcome(out, reasons, path)
+
+
+class TorchdiffeqBackend(AbstractBackend):
+    """``torchdiffeq.odeint`` (values without autograd, forward tangents by the complex step,
+    ``autograd="backprop"``) and ``torchdiffeq.odeint_adjoint`` (``autograd="adjoint"``: the
+    continuous adjoint, on the task's dense grid, ``adjoint_params`` the task's leaves)."""
+
+    name = "torchdiffeq"
+    kinds = ("values", "forward")
+
+    def solve(self, task: Task) -> Outcome:
+        solver = self.solver
+        if task.kind == "forward":
+            func = ExtendedForward(task.system, task.criterion, task.p, task.p_real, task.n, task.nf, task.h, task.counter)
+        elif task.kind == "values":
+            func = Extended(task.system, task.criterion, task.p, task.n, task.counter)
+        else:
+            raise ValueError(f"the torchdiffeq backend does not solve tasks of kind {task.kind!r}")
+        adjoint = task.autograd == "adjoint"
+        kernel = "odeint_adjoint" if adjoint else "odeint"
+        path = SolvePath("torchdiffeq", kernel, solver.method, "", "complex" if task.kind == "forward" else "",
+                         solver.rtol, solver.atol, self.note)
+        options = dict(solver.options)
+        adjoint_options = {"norm": "seminorm"}
+        if solver.method in ADAPTIVE:
+            options.setdefault("max_num_steps", int(solver.max_steps))
+            # Land a step on every output time: torchdiffeq otherwise reads them off its dense
+            # output, which for dopri8 is a 4th-order interpolant of 8th-order steps (state errors
+            # ~1e-5 at rtol 1e-8). The backward pass of odeint_adjoint takes options only from
+            # adjoint_options once those are given, so it gets the grid too (adjoint gradient
+            # error 5e-5 -> ~1e-8 at t_end = 100 s).
+            options.setdefault("step_t", task.t)
+            adjoint_options.update(max_num_steps=options["max_num_steps"], step_t=options["step_t"])
+        kwargs = dict(rtol=solver.rtol, atol=solver.atol, method=solver.method, options=options)
+        budget = task.budget
+        forward = [True]  # the adjoint's backward pass calls func too, later, under budget.backward()
+
+        def check_wall(module, args):
+            end = budget.deadline if forward[0] else budget.backward_deadline
+            if end and time.perf_counter() > end:
+                raise BudgetSpent
+
+        hook = func.register_forward_pre_hook(check_wall) if budget.deadline else None
+        reasons = [""] * task.batch
+        try:
+            with contextlib.nullcontext() if task.autograd else torch.no_grad():
+                if adjoint:
+                    out = torchdiffeq.odeint_adjoint(
+                        func, task.s0, task.t, adjoint_params=tuple(task.leaves), adjoint_options=adjoint_options, **kwargs
+                    )
+                else:
+                    out = torchdiffeq.odeint(func, task.s0, task.t, **kwargs)
+        except AssertionError as err:  # torchdiffeq signals step-size underflow this way
+            out, reasons = nan_states(task), [f"torchdiffeq {solver.method} failed: {err}"] * task.batch
+        except BudgetSpent:
+            out = nan_states(task)
+            reasons = [f"torchdiffeq {solver.method}: wall-time budget spent (solver.max_wall_s={solver.max_wall_s})"] * task.batch
+        finally:
+            forward[0] = False
+            if hook is not None and not adjoint:  # the adjoint's hook stays for its backward pass
+                hook.remove()
+        return Outcome(out, reasons, path)

@@ -1,16 +1,17 @@
 """DOP853 solver kernels, compiled by numba for one traced model (a template).
 
-Not imported as it is: :func:`tsopt.integrate.compiled.kernels` writes a module made of the
+Not imported as it is: :mod:`tsopt.integrate.backends.numba.kernels` writes a module made of the
 traced model's ``ext``/``valid`` (:mod:`tsopt.integrate.trace`), ``N``/``NF`` (state and
-integrand sizes), the binding ``f = ext`` or ``f = fwd`` (what the solver integrates: the
-values, or the complex-step forward sensitivities of :func:`fwd`) and this file, into the kernel
-cache directory, so that numba caches the machine code on disk (``cache=True`` needs a module
-file): a model's first solve compiles for ~10 s, later processes load the cache.
+integrand sizes), the binding of ``f`` (what the solver integrates: the values ``ext``, the
+forward sensitivities ``jvp``/``dual``/``fwd``, or the second-order ones ``sofwd``) and this
+file, into the kernel cache directory, so that numba caches the machine code on disk
+(``cache=True`` needs a module file): a model's first solve compiles for ~10 s, later processes
+load the cache.
 
 A line-by-line port of scipy's DOP853 (scipy/integrate/_ivp/rk.py: ``rk_step``,
 ``_estimate_error_norm``, ``_step_impl``, ``_dense_output_impl``, ``Dop853DenseOutput``;
-common.py: ``select_initial_step``) with scipy's own coefficient tables; see
-:mod:`tsopt.integrate.compiled` for why.
+common.py: ``select_initial_step``) with scipy's coefficient tables (copied, and tested to equal
+scipy's); see :mod:`tsopt.integrate.backends.numba.dop853` for why.
 """
 # ruff: noqa: F821  (ext, valid, f, N, NF are bound by the generated module this text is appended to)
 import math
@@ -18,7 +19,9 @@ import time
 
 import numba
 import numpy as np
-from scipy.integrate._ivp import dop853_coefficients as _coef
+
+from tsopt.integrate.backends.numba import tableau as _coef
+from tsopt.integrate.ode import COMPLEX_STEP
 
 OK, INVALID, TOO_SMALL, BUDGET, NONFINITE, WALL = 0, 1, 2, 3, 4, 5
 _NS = _coef.N_STAGES  # 12
@@ -30,7 +33,6 @@ _E5 = np.ascontiguousarray(_coef.E5)
 _D = np.ascontiguousarray(_coef.D)
 _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0
 _ERR_EXP = -1.0 / 8.0  # DOP853's error estimator order is 7
-COMPLEX_STEP = 1e-20  # as tsopt.integrate.forward.COMPLEX_STEP
 
 
 @numba.njit(cache=True)

@@ -23,6 +23,7 @@ design's event by every method, and the gradient includes how the event time mov
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +31,7 @@ import torch
 
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.integrate import ForwardSensitivity, Solver, backends, get_gradient_method, simulate
+from tsopt.integrate import BudgetSpent, ForwardSensitivity, Solver, SolvePath, get_gradient_method, simulate
 from tsopt.params import DesignSpace
 
 METHODS = ("adjoint", "backprop", "forward", "fd")
@@ -57,6 +58,7 @@ class Evaluation:
         grad: ``(B, h)`` gradient with respect to the scaled design, or ``None``.
         failed: ``(B,)`` bool. reasons: per design, ``""`` where it succeeded.
         n_simulations: designs simulated (perturbed copies for ``fd`` included).
+        path: what the solve ran (:class:`tsopt.integrate.SolvePath`).
     """
 
     psi: np.ndarray
@@ -64,6 +66,7 @@ class Evaluation:
     failed: np.ndarray
     reasons: list[str]
     n_simulations: int
+    path: SolvePath | None = None
 
 
 def full_params(space: DesignSpace, u) -> dict[str, torch.Tensor]:
@@ -100,7 +103,7 @@ def value_and_grad(
     if method == "forward":
         tr = simulate(system, criterion, full_params(space, U), solver=solver, sensitivity=ForwardSensitivity(space.names))
         grad = torch.stack([tr.dpsi[k] for k in space.names], dim=-1).cpu().numpy() * scale
-        return Evaluation(tr.psi.cpu().numpy(), grad, tr.failed.cpu().numpy(), tr.reasons, B)
+        return Evaluation(tr.psi.cpu().numpy(), grad, tr.failed.cpu().numpy(), tr.reasons, B, tr.path)
     if method == "fd":
         eye = np.eye(h) * float(fd_step)
         pert = np.concatenate([U, (U[:, None, :] + eye).reshape(-1, h), (U[:, None, :] - eye).reshape(-1, h)])
@@ -111,21 +114,21 @@ def value_and_grad(
         failed = tr.failed.cpu().numpy()
         bad = failed[:B] | ~np.isfinite(grad).all(-1)
         reasons = [r or ("a finite-difference neighbour failed" if b else "") for r, b in zip(tr.reasons[:B], bad)]
-        return Evaluation(np.where(bad, np.nan, psi[:B]), grad, bad, reasons, len(pert))
+        return Evaluation(np.where(bad, np.nan, psi[:B]), grad, bad, reasons, len(pert), dataclasses.replace(tr.path, gradient="fd"))
     ut = torch.tensor(U, requires_grad=True)
     tr = simulate(system, criterion, full_params(space, ut), solver=solver, sensitivity=method)
     ok = ~tr.failed
     psi = tr.psi
     if bool(ok.any()):
         try:
-            with backends.backward_budget(solver):  # the adjoint re-integrates: its own max_wall_s
+            with tr.backward_budget():  # the adjoint re-integrates: its own max_wall_s
                 (g,) = torch.autograd.grad(psi[ok].sum(), ut, allow_unused=True)
-        except backends._BudgetSpent:  # as tsopt.integrate.events catches it
+        except BudgetSpent:
             reason = (f"torchdiffeq {solver.method}: wall-time budget spent in the adjoint's backward pass "
                       f"(solver.max_wall_s={solver.max_wall_s})")
             return Evaluation(np.full(B, np.nan), np.full((B, h), np.nan), np.ones(B, dtype=bool),
-                              [r or reason for r in tr.reasons], B)  # a member's own failure keeps its reason
+                              [r or reason for r in tr.reasons], B, tr.path)  # a member's own failure keeps its reason
         grad = (g if g is not None else torch.zeros_like(ut)).detach().cpu().numpy()
     else:
         grad = np.full((B, h), np.nan)
-    return Evaluation(psi.detach().cpu().numpy(), grad, tr.failed.cpu().numpy(), tr.reasons, B)
+    return Evaluation(psi.detach().cpu().numpy(), grad, tr.failed.cpu().numpy(), tr.reasons, B, tr.path)
