@@ -15,7 +15,7 @@ import torch
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.integrate import Solver, simulate
 from tsopt.integrate.backends import choose_backend
-from tsopt.integrate.compiled import kernels
+from tsopt.integrate.backends.numba.kernels import kernels
 from tsopt.integrate.trace import TraceError, trace
 from tsopt.systems.pendulum import ElasticPendulum
 from tsopt.systems.tmd import TunedMassDamper
@@ -195,7 +195,7 @@ def test_wall_time_budget_bounds_the_adjoint_backward_pass():
     evaluation with its reason, not a run that goes on; with room the gradient is unchanged."""
     from tsopt.integrate import backends
     from tsopt.params import DesignSpace
-    from tsopt.sensitivity import value_and_grad
+    from tsopt.optim.gradients import value_and_grad
 
     slow = _SlowBackward(t_end=2.0)
     space = DesignSpace.for_concept(slow, "controller")
@@ -238,7 +238,7 @@ def test_kernels_are_compiled_once_per_model(pendulum):
 
 
 def test_an_unwritable_kernel_cache_falls_back_to_a_temporary_one(tmp_path):
-    from tsopt.integrate.compiled import _writable
+    from tsopt.integrate.backends.numba.kernels import _writable
 
     blocker = tmp_path / "a-file"
     blocker.write_text("")
@@ -303,7 +303,7 @@ def _traced_expression(expr):
 def test_jvp_rule_of_each_op_equals_the_complex_step(op):
     """The generated tangents of every op equal Im ext(x + i eps S, p + i eps dp) / eps, in the
     kernel's layout [x', q', S' per direction, S_q' per direction], three directions."""
-    from tsopt.integrate.forward import COMPLEX_STEP as EPS
+    from tsopt.integrate.sensitivities.forward import COMPLEX_STEP as EPS
 
     ext, jvp = _traced_expression(_OPS[op])
     rng = np.random.default_rng(0)
@@ -436,7 +436,7 @@ def test_directions_in_groups_equal_one_solve_bit_for_bit(pendulum, monkeypatch,
 
 
 def test_direction_groups_fill_idle_threads_only():
-    from tsopt.integrate.compiled import direction_groups
+    from tsopt.integrate.backends.numba.kernels import direction_groups
 
     assert direction_groups(1, 2, threads=2) == 2  # one L-BFGS-B design on 2 cores
     assert direction_groups(1, 5, threads=2) == 2
@@ -480,7 +480,7 @@ def test_the_implicit_path_jacobian_is_exact_and_sparse():
     criterion's dense rows F_x are left zero (with them every position column would conflict:
     29 colors at n = 3, 77 at n = 20)."""
     from tsopt.integrate.backends import _trace_cached
-    from tsopt.integrate.stiff import model
+    from tsopt.integrate.backends.numba.implicit import model
     from tsopt.systems.tss import TetheredSatelliteSystem
     from tsopt.systems.tss.criteria import TSSEnergyCriterion
 

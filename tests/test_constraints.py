@@ -15,7 +15,7 @@ import torch
 from hydra_config import compose_config
 
 import tsopt
-from tsopt.constraints import Constraint, ConstraintSet
+from tsopt.optim.constraints import Constraint, ConstraintSet
 from tsopt.dynamics.base import AbstractSystem, namespace, stack_last
 from tsopt.params import make_parameter
 
@@ -97,7 +97,7 @@ def test_constraint_values_jacobian_and_errors():
 def test_constraints_from_the_config_through_run(tmp_path):
     """tsopt system=tmd concept=structural optimizer=slsqp constraints=[...]: the record reports
     the violation, and the active constraint holds at the optimum."""
-    from tsopt.study import run
+    from tsopt.studies.run import run
 
     cfg = compose_config(["system=tmd", "concept=structural", "optimizer=slsqp", "progress=false",
                           "figures=false", "system.model.t_end=60",

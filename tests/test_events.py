@@ -219,7 +219,7 @@ def test_lbfgsb_on_an_event_terminated_criterion_through_design_problem():
 
 
 def test_config_composes_and_builds_the_final_condition():
-    from tsopt.study import build
+    from tsopt.studies.run import build
 
     system, criterion, _, _ = build(compose_config(["system=pendulum_crossing"]))
     assert isinstance(criterion, tsopt.UntilEvent) and isinstance(criterion.condition, tsopt.ZeroCrossing)
@@ -292,7 +292,7 @@ def test_the_tether_ends_at_a_depth_per_member():
 
 
 def test_the_tether_takes_a_final_condition_from_the_config():
-    from tsopt.study import build
+    from tsopt.studies.run import build
 
     cfg = compose_config(["system=tss_deorbit", "system.n=2",
                           "system.final_condition={_target_: tsopt.StateThreshold, state: P_x, value: -19950}"])
@@ -338,7 +338,7 @@ def test_an_integrand_that_cannot_take_one_time_per_member_says_why():
 
 
 def test_a_multi_criterion_under_a_final_condition_reports_its_components_at_the_event():
-    from tsopt.multicriteria import criteria_vector
+    from tsopt.optim.multicriteria import criteria_vector
 
     crit = tsopt.WeightedSum([tsopt.SquaredStateIntegral("x"), tsopt.SquaredStateIntegral("v")])
     ue = tsopt.UntilEvent(crit, tsopt.ZeroCrossing("x", count=2))
@@ -353,7 +353,7 @@ def test_a_multi_criterion_under_a_final_condition_reports_its_components_at_the
 
 
 def test_reverse_hessian_products_are_refused_under_a_final_condition():
-    from tsopt.hessian import hessian_vector_product
+    from tsopt.optim.hessian import hessian_vector_product
 
     pend = tsopt.ElasticPendulum(t_end=10.0)
     space = tsopt.DesignSpace.for_concept(pend, "controller")
@@ -369,7 +369,7 @@ def test_the_lexicographic_optimizer_refuses_a_final_condition_with_the_reason()
     osc = Oscillator()
     problem = tsopt.DesignProblem(osc, tsopt.UntilEvent(crit, tsopt.ZeroCrossing("x", count=2)),
                                   tsopt.DesignSpace(osc, ["structural"]), SOLVER)
-    from tsopt.multicriteria import Lexicographic
+    from tsopt.optim.multicriteria import Lexicographic
 
     with pytest.raises(ValueError, match="does not take a final condition"):
         Lexicographic().minimize(problem)

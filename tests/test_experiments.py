@@ -18,8 +18,8 @@ from hydra import compose, initialize_config_module
 
 import tsopt
 from tsopt.config import register_configs
-from tsopt.gathering import gather, write_gathered
-from tsopt.study import run
+from tsopt.studies.tracking.gather import gather, write_gathered
+from tsopt.studies.run import run
 
 TINY = ["system.model.t_end=4", "progress=false", "figures=false"]
 ROOT = Path(__file__).resolve().parents[1]
@@ -87,7 +87,7 @@ def test_gather_lists_completed_failed_and_incomplete(tmp_path):
 
 
 def test_gather_cli_on_missing_dir(tmp_path):
-    from tsopt.gathering import main
+    from tsopt.studies.tracking.gather import main
 
     assert main([str(tmp_path / "nope")]) == 2
 

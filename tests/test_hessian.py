@@ -1,4 +1,4 @@
-"""Hessian-vector products of psi (tsopt.hessian) and the trust-region Newton optimizer (issue 12, item 6).
+"""Hessian-vector products of psi (tsopt.optim.hessian) and the trust-region Newton optimizer (issue 12, item 6).
 
 Fast by construction: the scipy backend (the numpy form of the second-order right-hand side, no
 kernel to compile) and short horizons; the compiled second-order kernel is checked in one slow
@@ -18,11 +18,11 @@ from hydra_config import compose_config
 
 import tsopt
 from tsopt.criteria import SquaredStateIntegral
-from tsopt.hessian import METHODS, hessian, hessian_vector_product, resolve
+from tsopt.optim.hessian import METHODS, hessian, hessian_vector_product, resolve
 from tsopt.integrate import Solver
 from tsopt.optim import LBFGSB, DesignProblem, TrustNewton, get_optimizer
 from tsopt.params import DesignSpace
-from tsopt.sensitivity import value_and_grad
+from tsopt.optim.gradients import value_and_grad
 from tsopt.systems.pendulum import ElasticPendulum
 from tsopt.systems.tmd import TunedMassDamper
 
@@ -275,7 +275,7 @@ def test_optimizer_newton_composes_and_runs(tmp_path):
     and the run writes its record."""
     from hydra.utils import instantiate
 
-    from tsopt.study import run
+    from tsopt.studies.run import run
 
     cfg = compose_config(["system=tmd", "concept=structural", "optimizer=newton", "solver.backend=scipy",
                           "system.model.t_end=20", "optimizer.maxiter=4", "optimizer.max_simulations=30",

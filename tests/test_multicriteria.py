@@ -257,7 +257,7 @@ def test_config_selects_each_scalarization_and_the_hierarchical_optimizer():
 
 
 def test_study_runs_the_hierarchical_method_and_reports_every_criterion(tmp_path):
-    from tsopt.study import run
+    from tsopt.studies.run import run
 
     cfg = compose_config([
         "system=pendulum_effort", "optimizer=lexicographic", "optimizer.slack=0.5", "concept=structural",
@@ -288,7 +288,7 @@ def test_pareto_script_tiny(tmp_path):
     assert data["ends"]["psi_2_first"]["params"]["k"] == pytest.approx(0.0, abs=1e-3)  # no effort: no gain
     assert z[1] == pytest.approx(0.0, abs=1e-6) and np.all(z <= n)
     (eps,) = data["methods"]["epsilon_constraint"]
-    # the bound holds to the feasibility tolerance (tsopt.constraints.VIOLATION_TOL, absolute)
+    # the bound holds to the feasibility tolerance (tsopt.optim.constraints.VIOLATION_TOL, absolute)
     assert eps["feasible"] and eps["psi"][0] <= eps["eps"] + 1e-6
     (ga,) = data["methods"]["goal_attainment"]
     assert ga["gamma"] == pytest.approx(max((np.array(ga["psi"]) - ga["goals"]) / np.array(ga["weights"])), rel=1e-12)

@@ -86,7 +86,7 @@ def test_surrogate_gradients_match_finite_differences_and_the_true_criterion_ref
 def test_problem_gives_gradient_optimizers_the_surrogate_and_reports_the_true_criterion(tmp_path):
     """Tuned mass damper, time the primary spends above 0.3 m: CMA-ES on the true criterion,
     L-BFGS-B on its surrogate; the study re-evaluates both optima on the true criterion."""
-    from tsopt.study import run
+    from tsopt.studies.run import run
 
     cfg = compose_config([
         "experiment=tmd_benchmark", "benchmark.concepts=[structural]", "system.model.t_end=60", "progress=false",

@@ -15,7 +15,7 @@ from readme_promises import assert_readme_outputs
 
 import tsopt
 from tsopt.params import DesignSpace
-from tsopt.study import run
+from tsopt.studies.run import run
 
 ROOT = Path(__file__).resolve().parents[1]
 

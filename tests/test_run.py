@@ -11,7 +11,7 @@ from readme_promises import assert_readme_outputs
 
 import tsopt
 from tsopt.config import register_configs
-from tsopt.study import run
+from tsopt.studies.run import run
 
 TINY = [
     "system.model.t_end=4",
@@ -155,7 +155,7 @@ def test_tmd_benchmark_smoke(tmp_path):
 def test_convergence_figure_axes(tmp_path):
     """Issue 13: a linear psi axis where the range is narrow (a log axis over 1.38-1.49 gives
     labels like 1.48x10^0), log where it spans decades; a wall-time panel; a PDF beside the PNG."""
-    from tsopt.plots import plot_convergence, psi_scale
+    from tsopt.studies.plots import plot_convergence, psi_scale
 
     assert psi_scale([1.49, 1.42, 1.38]) == "linear"
     assert psi_scale([1.27, 0.28, 0.05]) == "log"

@@ -24,8 +24,8 @@ from hydra import compose, initialize_config_module
 import tsopt
 from tsopt.config import register_configs
 from tsopt.optim import optimizers
-from tsopt.rundir import RunDirError
-from tsopt.study import run
+from tsopt.studies.rundir import RunDirError
+from tsopt.studies.run import run
 
 TINY = ["system.model.t_end=4", "progress=false", "figures=false"]
 LBFGS = ["concept=global", "optimizer=lbfgsb", "optimizer.maxiter=2", *TINY]
@@ -180,7 +180,7 @@ def test_a_completed_directory_is_refused_unless_overwrite(tmp_path, monkeypatch
 def test_a_failed_rerun_never_leaves_results_beside_failed(tmp_path):
     from hydra.errors import InstantiationException
 
-    from tsopt.gathering import gather
+    from tsopt.studies.tracking.gather import gather
 
     run(_cfg(LBFGS), output_dir=tmp_path)
     with pytest.raises(RunDirError, match="overwrite=true"):  # refused: nothing changes
@@ -285,7 +285,7 @@ def test_parallel_jobs_on_a_fresh_store_all_track(tmp_path):
     _mlflow()
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     start = str(time.time() + 4)  # after the imports: both jobs create the schema at the same moment
-    jobs = [subprocess.Popen([sys.executable, "-c", _JOB, uri, start, tsopt.tracking.__file__], cwd=tmp_path,
+    jobs = [subprocess.Popen([sys.executable, "-c", _JOB, uri, start, tsopt.studies.tracking.records.__file__], cwd=tmp_path,
                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
     errors = [job.communicate(timeout=120)[1] for job in jobs]
     assert [job.returncode for job in jobs] == [0, 0], "\n".join(e[-800:] for e in errors)
@@ -311,7 +311,7 @@ def test_a_locked_store_is_waited_for(tmp_path):
     _mlflow()
     from mlflow.tracking import MlflowClient
 
-    from tsopt.tracking import MLflowTracker
+    from tsopt.studies.tracking.records import MLflowTracker
 
     db = tmp_path / "mlflow.db"
     uri = f"sqlite:///{db}"
@@ -332,7 +332,7 @@ def test_a_locked_store_is_waited_for(tmp_path):
 
 
 def test_locked_store_calls_are_retried_with_backoff():
-    from tsopt.tracking import _Retrying
+    from tsopt.studies.tracking.records import _Retrying
 
     class Flaky:
         calls = 0
@@ -356,7 +356,7 @@ def test_locked_store_calls_are_retried_with_backoff():
 
 
 def test_a_tracker_that_breaks_mid_run_is_a_warning(tmp_path, caplog):
-    from tsopt.tracking import AbstractTracker, ObservedTracker
+    from tsopt.studies.tracking.records import AbstractTracker, ObservedTracker
 
     class Broken(AbstractTracker):
         def start_study(self, name, config, output_dir):

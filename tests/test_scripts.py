@@ -241,7 +241,7 @@ def test_tss_longitudinal_scan_tiny(tmp_path):
 
 def test_tss_psi_terms_tiny(tmp_path):
     """psi_terms.py on a tiny tss_longitudinal run: the two terms add up to the run's psi_tight."""
-    from tsopt.study import run
+    from tsopt.studies.run import run
 
     cfg = compose_config(["experiment=tss_longitudinal", "system.n=3", "system.model.t_end=20",
                           "progress=false", "figures=false", "benchmark.optimizers=[lbfgsb]",

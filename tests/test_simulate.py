@@ -10,7 +10,7 @@ from scipy.integrate import simpson
 from tsopt.criteria import SquaredStateIntegral, WeightedSum
 from tsopt.integrate import Solver, simulate
 from tsopt.params import DesignSpace
-from tsopt.sensitivity import full_params
+from tsopt.optim.gradients import full_params
 from tsopt.systems.pendulum import ElasticPendulum
 
 TIGHT = Solver(rtol=1e-10, atol=1e-12)

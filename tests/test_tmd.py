@@ -15,7 +15,7 @@ import tsopt
 from tsopt.config import register_configs
 from tsopt.dynamics.base import AbstractStandardFormSystem
 from tsopt.integrate import to_numpy as _to_numpy
-from tsopt.study import run
+from tsopt.studies.run import run
 from tsopt.systems.tmd import RELATIVE, TunedMassDamper, warburton_h2
 
 TIGHT = tsopt.Solver(rtol=1e-10, atol=1e-12)

@@ -1,5 +1,5 @@
 """The torch path with compiled steps (``Solver(..., compile=True)``,
-:mod:`tsopt.integrate.torch_compiled`): the same values and gradients as the default backend
+:mod:`tsopt.integrate.backends.torch_ode`): the same values and gradients as the default backend
 and as torchdiffeq, for a batch, by backprop through the compiled steps.
 
 Each test here compiles at most one step function (inductor, g++; on 2 cores, dopri8 values
@@ -18,7 +18,7 @@ import torch
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.integrate import Solver, simulate
 from tsopt.params import DesignSpace
-from tsopt.sensitivity import value_and_grad
+from tsopt.optim.gradients import value_and_grad
 from tsopt.systems.pendulum import ElasticPendulum
 
 CRITERION = SquaredStateIntegral("theta")

@@ -242,7 +242,7 @@ def test_experiment_smoke_run_writes_results(experiment, tmp_path):
     """Each tss experiment runs end to end with a tiny budget and writes its results.json."""
     import json
 
-    from tsopt.study import run
+    from tsopt.studies.run import run
 
     cfg = compose_config([f"experiment={experiment}", "system.n=2", "system.model.t_end=40",
                           "analysis.convergence_horizon=0", "figures=false", "progress=false"])
@@ -326,7 +326,7 @@ def test_tss_longitudinal_experiment_smoke(tmp_path):
     """tsopt experiment=tss_longitudinal through run(cfg), tiny budgets and horizon."""
     import json
 
-    from tsopt.study import run
+    from tsopt.studies.run import run
 
     cfg = compose_config([
         "experiment=tss_longitudinal", "system.n=3", "system.model.t_end=20", "progress=false",
@@ -422,7 +422,7 @@ def test_attitude_criterion_gradient_on_the_compiled_backend():
 
 @pytest.mark.parametrize("experiment", ["tss_codesign", "tss_lateral"])
 def test_tss_codesign_and_lateral_experiments_smoke(experiment, tmp_path):
-    from tsopt.study import run
+    from tsopt.studies.run import run
 
     concepts = ["controller", "structural", "global"] if experiment == "tss_codesign" else ["controller"]
     cfg = compose_config([

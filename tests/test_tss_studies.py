@@ -1,7 +1,7 @@
 """Issue 13: the tether studies (tsopt experiment=tss_stationkeeping|tss_swing|tss_deorbit) write
 results.md beside results.json, every figure as PNG and PDF, and log their phases.
 
-Each experiment runs through ``tsopt.study.run(cfg)`` with n = 2 particles and a 40 s horizon
+Each experiment runs through ``tsopt.studies.run.run(cfg)`` with n = 2 particles and a 40 s horizon
 (the stationkeeping horizon is far too short for its spectrum: the FFT cells read ``-``).
 """
 
@@ -15,7 +15,7 @@ from hydra import compose, initialize_config_module
 from readme_promises import assert_readme_outputs
 
 from tsopt.config import register_configs
-from tsopt.study import run
+from tsopt.studies.run import run
 
 #: results.json keys each study wrote before issue 13 (none may go)
 KEYS_BASE = {"experiment", "n", "omega_orbit", "solver", "t_end", "wall_s", "nfev", "failed", "n_failed", "reasons",

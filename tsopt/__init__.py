@@ -22,9 +22,9 @@ from tsopt.criteria import (
     multi_criteria,
 )
 from tsopt.dynamics import AbstractStandardFormSystem, AbstractSystem
-from tsopt.gathering import gather, write_gathered
+from tsopt.studies.tracking.gather import gather, write_gathered
 from tsopt.integrate import SolvePath, Solver, Trajectory, simulate
-from tsopt.logs import show_progress
+from tsopt.studies.logs import show_progress
 from tsopt.optim import (
     CMAES,
     LBFGSB,

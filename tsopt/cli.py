@@ -1,4 +1,4 @@
-"""The ``tsopt`` console script: a thin Hydra entry point around :func:`tsopt.study.run`."""
+"""The ``tsopt`` console script: a thin Hydra entry point around :func:`tsopt.studies.run.run`."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from tsopt.config import register_configs
-from tsopt.termination import Terminated, pending, raise_terminated
+from tsopt.studies.termination import Terminated, pending, raise_terminated
 
 register_configs()
 
@@ -50,7 +50,7 @@ def _message(err: BaseException) -> str:
 def _main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
-    from tsopt.study import run
+    from tsopt.studies.run import run
 
     output_dir = HydraConfig.get().runtime.output_dir
 

@@ -73,7 +73,7 @@ class SystemConf:
     name: str = "pendulum"
     model: Any = None
     criterion: Any = None
-    report: Any = None  # a tsopt.report.StudyReport subclass (_target_); None: the generic report
+    report: Any = None  # a tsopt.studies.report.StudyReport subclass (_target_); None: the generic report
     # eq. (3): end each simulation at a root of H_end(t, x, p) instead of at t_end (the horizon),
     # e.g. {_target_: tsopt.ZeroCrossing, state: theta, count: 4}; None: at t_end
     final_condition: Any = None
@@ -126,7 +126,7 @@ class TrustConstrConf:
 @dataclass
 class ConstraintConf:
     """h(p) >= 0 (kind: ineq) or g(p) = 0 (kind: eq): expr over the parameter names, or fun
-    (dotted path of a callable taking {name: tensor}); see tsopt.constraints."""
+    (dotted path of a callable taking {name: tensor}); see tsopt.optim.constraints."""
 
     expr: Optional[str] = None
     fun: Optional[str] = None
@@ -168,7 +168,7 @@ class DualAnnealingConf:
 
 @dataclass
 class NewtonConf:
-    """Trust-region Newton (scipy trust-constr) with exact Hessian-vector products (tsopt.hessian)."""
+    """Trust-region Newton (scipy trust-constr) with exact Hessian-vector products (tsopt.optim.hessian)."""
 
     _target_: str = "tsopt.TrustNewton"
     maxiter: int = _NEWTON["maxiter"]
@@ -176,7 +176,7 @@ class NewtonConf:
     max_simulations: Optional[int] = _NEWTON["max_simulations"]  # all simulations, Hessian solves' members included
     gtol: float = _NEWTON["gtol"]  # optimality tolerance, scaled units
     xtol: float = _NEWTON["xtol"]  # trust-radius tolerance, scaled units
-    hessian: str = _NEWTON["hessian"]  # auto | second_order | reverse | fd (tsopt.hessian.METHODS)
+    hessian: str = _NEWTON["hessian"]  # auto | second_order | reverse | fd (tsopt.optim.hessian.METHODS)
     full_hessian: bool = _NEWTON["full_hessian"]  # all h products per iterate in one batched solve
 
 
@@ -219,12 +219,12 @@ class StartConf:
 
 @dataclass
 class NoTrackingConf:
-    _target_: str = "tsopt.tracking.NullTracker"
+    _target_: str = "tsopt.studies.tracking.records.NullTracker"
 
 
 @dataclass
 class MLflowConf:
-    _target_: str = "tsopt.tracking.MLflowTracker"
+    _target_: str = "tsopt.studies.tracking.mlflow.MLflowTracker"
     uri: Optional[str] = None  # None: sqlite store outputs/mlflow.db below the working directory
     experiment: str = "tsopt"
     retry_s: float = 60.0  # how long a call retries while the SQLite store is locked by another process

@@ -1,4 +1,4 @@
-# Gradient method: adjoint (see tsopt.sensitivity).
+# Gradient method: adjoint (see tsopt.optim.gradients).
 defaults:
   - sensitivity_schema
   - _self_

@@ -1,4 +1,4 @@
-# Gradient method: backprop (see tsopt.sensitivity).
+# Gradient method: backprop (see tsopt.optim.gradients).
 defaults:
   - sensitivity_schema
   - _self_

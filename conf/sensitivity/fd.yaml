@@ -1,4 +1,4 @@
-# Gradient method: fd (see tsopt.sensitivity).
+# Gradient method: fd (see tsopt.optim.gradients).
 defaults:
   - sensitivity_schema
   - _self_

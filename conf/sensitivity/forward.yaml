@@ -1,4 +1,4 @@
-# Gradient method: forward (see tsopt.sensitivity).
+# Gradient method: forward (see tsopt.optim.gradients).
 defaults:
   - sensitivity_schema
   - _self_

@@ -21,7 +21,7 @@ import torch
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.integrate import Solver, simulate
 from tsopt.params import DesignSpace
-from tsopt.sensitivity import value_and_grad
+from tsopt.optim.gradients import value_and_grad
 from tsopt.systems.pendulum import ElasticPendulum
 
 

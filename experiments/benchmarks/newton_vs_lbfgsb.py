@@ -5,7 +5,7 @@ a ratio to a denominator measured in the same round:
 
 1. **Hessian-vector products** at the start design of each case: the cost of one product and of
    the whole Hessian (``h`` products, one batched solve) by directional second-order forward
-   sensitivities (:mod:`tsopt.hessian`, ``second_order``) as a multiple of one value+gradient
+   sensitivities (:mod:`tsopt.optim.hessian`, ``second_order``) as a multiple of one value+gradient
    (forward sensitivities, the optimizers' default), and their relative error (Frobenius norm)
    against central differences of tight forward gradients (DOP853 rtol 1e-12, steps 2.5e-4 and
    1.25e-4 in scaled units, Richardson extrapolated) and, for the tuned mass damper, against its
@@ -42,11 +42,11 @@ import numpy as np
 import torch
 
 from tsopt.criteria import SquaredStateIntegral
-from tsopt.hessian import hessian, hessian_vector_product
+from tsopt.optim.hessian import hessian, hessian_vector_product
 from tsopt.integrate import Solver
 from tsopt.optim import LBFGSB, DesignProblem, TrustNewton
 from tsopt.params import DesignSpace
-from tsopt.sensitivity import value_and_grad
+from tsopt.optim.gradients import value_and_grad
 from tsopt.systems.pendulum import ElasticPendulum
 from tsopt.systems.tmd import TunedMassDamper
 

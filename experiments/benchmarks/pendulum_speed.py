@@ -39,12 +39,12 @@ import torch
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.integrate import Solver, simulate
 from tsopt.params import DesignSpace
-from tsopt.sensitivity import value_and_grad
+from tsopt.optim.gradients import value_and_grad
 from tsopt.systems.pendulum import ElasticPendulum
 
 DEFAULT = Solver()
 DOPRI8 = Solver("torchdiffeq", "dopri8", 1e-8, 1e-10)
-#: the same method with each step one torch.compile'd function (tsopt.integrate.torch_compiled)
+#: the same method with each step one torch.compile'd function (tsopt.integrate.backends.torch_ode)
 DOPRI8_COMPILED = Solver("torchdiffeq", "dopri8", 1e-8, 1e-10, compile=True)
 TIGHT = Solver("numba", "DOP853", 1e-12, 1e-14)
 EPS = 1e-20

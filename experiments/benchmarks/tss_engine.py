@@ -5,7 +5,7 @@ law (29) on, criterion (30)) is simulated
 
 1. once (n = 20, 800 s) on the scipy backend (the numpy right-hand side: the path every tether run
    took before the right-hand side traced) and on the compiled backend (the same ``rhs``, traced
-   and compiled by numba, :mod:`tsopt.integrate.compiled`); both are compared with a tight run
+   and compiled by numba, :mod:`tsopt.integrate.backends.numba.kernels`); both are compared with a tight run
    (rtol 1e-12) on the payload depth over the whole horizon;
 2. with psi's gradient with respect to (k1, k2) by forward sensitivities on the compiled backend:
    the default (tangents in the error norm) and ``solver.control_tangents=false`` with both
@@ -13,7 +13,7 @@ law (29) on, criterion (30)) is simulated
 3. as a batch of designs (a CMA-ES population);
 4. for n = 10, 20, 50, 100: cost per simulated second, evaluations per simulated second, cost
    per right-hand-side evaluation, and the same for ``--stiff`` (default Radau) on the compiled
-   right-hand side (``tsopt.integrate.stiff``);
+   right-hand side (``tsopt.integrate.backends.numba.implicit``);
 5. with scipy's implicit methods (Radau, BDF, LSODA) on the numpy right-hand side with the
    Jacobian's sparsity pattern, over a shorter horizon, against scipy DOP853 on the same horizon,
    then DOP853, BDF and Radau on the compiled right-hand side with their payload-depth error.
@@ -220,7 +220,7 @@ def implicit(a) -> list[dict]:
                "ratio": w / base, "success": bool(sol.success)}
         rows.append(row)
         print(f"  {method:7s} {w:8.2f} s  x{w / base:5.2f}  nfev {sol.nfev:6d}  njev {row['njev']:4d}  {sol.message}")
-    # the same methods on the compiled rhs (tsopt.integrate.stiff: exact colored Jacobian) and the
+    # the same methods on the compiled rhs (tsopt.integrate.backends.numba.implicit: exact colored Jacobian) and the
     # compiled DOP853, with the payload depth against a tight run over the same horizon
     grid = np.linspace(0.0, a.implicit_t_end, 401)
     ref = simulate(s, c, t_eval=grid, solver=Solver("auto", "DOP853", 1e-12, 1e-10))

@@ -25,7 +25,7 @@ of a markdown table (``--json`` writes the same as JSON):
 The methods, all at rtol 1e-10 / atol 1e-8 (the values-only rows are the time denominators):
 
 - ``forward``: forward sensitivities on the compiled DOP853 (``sensitivity="forward"``), the
-  tangents by the generated forward-mode code (``tsopt.integrate.compiled.TANGENTS``, default);
+  tangents by the generated forward-mode code (``tsopt.integrate.backends.numba.kernels.TANGENTS``, default);
 - ``forward-free``: the same with ``Solver(control_tangents=False)``: the error norm on the values
   only, the tangents on the values' steps, the two directions on the two cores;
 - ``forward-complex``: the same as ``forward`` with ``compiled.TANGENTS = "complex"`` (the complex step);
@@ -84,7 +84,7 @@ import torch
 
 from tsopt.integrate import Solver, compiled, simulate
 from tsopt.params import DesignSpace
-from tsopt.sensitivity import full_params, value_and_grad
+from tsopt.optim.gradients import full_params, value_and_grad
 from tsopt.systems.tss import TetheredSatelliteSystem, linearize
 from tsopt.systems.tss.criteria import TSSEnergyCriterion
 

@@ -23,7 +23,7 @@ atol 1e-6):
    that mode;
 4. one solve with each of scipy's A-stable implicit methods (Radau, BDF) on the compiled
    right-hand side and its sparse Jacobian (``solver.method=Radau|BDF``,
-   :mod:`tsopt.integrate.stiff`): no stability limit, so their step count is the one the
+   :mod:`tsopt.integrate.backends.numba.implicit`): no stability limit, so their step count is the one the
    accuracy asks for; steps, evaluations, Jacobians, LU factorizations;
 5. the implicit methods of ``--accurate-methods`` (Radau) at the ``--accurate`` tolerances (rtol
    1e-10, atol 1e-8), tight enough for the tests' 1e-5 m on the payload depth where the
@@ -68,7 +68,7 @@ from tsopt.integrate import Solver, backends, simulate, stiff  # noqa: E402
 from tsopt.systems.tss import TetheredSatelliteSystem  # noqa: E402
 from tsopt.systems.tss.criteria import TSSEnergyCriterion  # noqa: E402
 from tsopt.systems.tss.linear import linearize, modes  # noqa: E402
-from tsopt.tracking import provenance  # noqa: E402
+from tsopt.studies.tracking.records import provenance  # noqa: E402
 
 #: damping ratio below which a mode counts as lightly damped
 LIGHT = 0.1
@@ -121,7 +121,7 @@ def spectrum(system) -> dict:
 
 def jacobian_structure(n_state: int) -> dict:
     """The pattern of d f / d x that the implicit path found for the model of ``n_state`` states
-    (:mod:`tsopt.integrate.stiff`), its column colors, and its bandwidths (below, above the
+    (:mod:`tsopt.integrate.backends.numba.implicit`), its column colors, and its bandwidths (below, above the
     diagonal) after a reverse Cuthill-McKee ordering: what a banded LU would cost per step."""
     model = next(m for m in stiff._MODELS.values() if m.n == n_state and m.rows is not None)
     # the state block: the pattern holds no criterion rows or columns

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tsopt.plots import plt, save
+from tsopt.studies.plots import plt, save
 
 CONCEPTS = ("controller", "structural", "global")
 #: optimizers in the order of the table: deterministic first, then stochastic

@@ -46,7 +46,7 @@ import torch  # noqa: E402
 from scipy.stats import qmc  # noqa: E402
 
 import tsopt  # noqa: E402
-from tsopt.plots import save  # noqa: E402
+from tsopt.studies.plots import save  # noqa: E402
 
 CONCEPTS = {"controller": ["control"], "global": ["structural", "control"]}
 METHODS = ("weighted_sum", "epsilon_constraint", "goal_attainment")

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 import tsopt
-from tsopt.plots import plt, save
+from tsopt.studies.plots import plt, save
 from tsopt.systems.tss import TetheredSatelliteSystem
 from tsopt.systems.tss.criteria import TSSEnergyCriterion
 from tsopt.systems.tss.report import TABLE2

@@ -109,7 +109,7 @@ class WeightedSum(AbstractMultiCriterion):
 
     Smooth; its minimizers over all weights ``w_i > 0`` are Pareto optimal, but it reaches only
     the convex part of a Pareto front (use :class:`GoalAttainment` or the epsilon-constraint
-    method of :mod:`tsopt.multicriteria` for the rest). :meth:`components` returns the
+    method of :mod:`tsopt.optim.multicriteria` for the rest). :meth:`components` returns the
     individual ``psi_i`` for reporting.
 
     Args:

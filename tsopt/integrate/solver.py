@@ -7,15 +7,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 BACKENDS = ("auto", "numba", "scipy", "torchdiffeq")
-#: methods of the compiled backend: scipy's DOP853, ported (tsopt.integrate.compiled), and
-#: scipy's implicit Radau and BDF on the compiled right-hand side and Jacobian (tsopt.integrate.stiff)
+#: methods of the compiled backend: scipy's DOP853, ported (tsopt.integrate.backends.numba.kernels), and
+#: scipy's implicit Radau and BDF on the compiled right-hand side and Jacobian (tsopt.integrate.backends.numba.implicit)
 NUMBA_METHODS = ("DOP853", "Radau", "BDF")
 SCIPY_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 TORCHDIFFEQ_METHODS = (
     "dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun",
     "euler", "midpoint", "heun3", "rk4", "explicit_adams", "implicit_adams",
 )
-#: torchdiffeq methods with a compiled step (``compile=True``; tsopt.integrate.torch_compiled)
+#: torchdiffeq methods with a compiled step (``compile=True``; tsopt.integrate.backends.torch_ode)
 COMPILED_METHODS = ("dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun")
 #: how the compiled DOP853 evaluates forward-sensitivity tangents (``Solver.tangents``)
 TANGENTS = ("symbolic", "complex")
@@ -28,9 +28,9 @@ class Solver:
     Args:
         backend: ``"auto"`` (default: ``"numba"`` where the model's right-hand side traces
             into scalar code, else ``"scipy"``), ``"numba"`` (scipy's DOP853 compiled, each
-            batch member with its own steps, :mod:`tsopt.integrate.compiled`; or scipy's
+            batch member with its own steps, :mod:`tsopt.integrate.backends.numba.kernels`; or scipy's
             implicit ``Radau`` / ``BDF`` on the compiled right-hand side and its exact sparse
-            Jacobian, members solved alone, :mod:`tsopt.integrate.stiff`), ``"scipy"``
+            Jacobian, members solved alone, :mod:`tsopt.integrate.backends.numba.implicit`), ``"scipy"``
             (``solve_ivp`` with the numpy right-hand side) or ``"torchdiffeq"`` (torch:
             backprop, adjoint, GPU).
         method: a method of that backend (``NUMBA_METHODS`` / ``SCIPY_METHODS`` /
@@ -45,11 +45,11 @@ class Solver:
         max_wall_s: optional wall-time budget of one solve (s; ``None``: none), checked every
             1024 steps (numba), 256 evaluations (scipy) or step (torchdiffeq). The adjoint's
             backward pass, a second integration, gets a budget of its own length where
-            :func:`tsopt.sensitivity.value_and_grad` (the optimizers) runs it.
+            :func:`tsopt.optim.gradients.value_and_grad` (the optimizers) runs it.
         options: extra torchdiffeq options (e.g. ``{"step_size": 0.01}`` for fixed-step methods).
         compile: torchdiffeq backend, adaptive Runge-Kutta methods (``COMPILED_METHODS``):
             take each step as one ``torch.compile``'d function
-            (:mod:`tsopt.integrate.torch_compiled`), the same method and step-size control as
+            (:mod:`tsopt.integrate.backends.torch_ode`), the same method and step-size control as
             torchdiffeq at ~20x less time per solve, for values and ``sensitivity="backprop"``
             (the adjoint stays on torchdiffeq). Compiling costs ~5-40 s per model, batch shape
             and grad mode, so it pays over the many solves of an optimization. ``options``

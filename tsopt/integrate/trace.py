@@ -6,7 +6,7 @@ that same ``rhs`` (and the criterion's ``integrand`` and the model's ``valid``) 
 ufuncs (``np.sin`` calls the element's ``sin`` method) to the nodes, which record the
 expression graph, as JAX's tracer does for XLA. The graph is emitted as the source of a
 scalar Python function (one assignment per node, shared subexpressions once) that numba
-compiles (:mod:`tsopt.integrate.compiled`). Nothing is copied by hand, so the compiled kernel
+compiles (:mod:`tsopt.integrate.backends.numba.kernels`). Nothing is copied by hand, so the compiled kernel
 cannot drift from the model.
 
 The same graph gives the forward-mode derivative code of the forward sensitivities

@@ -7,7 +7,7 @@ the same :class:`~tsopt.DesignProblem` and scaled coordinates:
 
 - :func:`criteria_at`: the vector ``psi_1..psi_n`` of designs, from one batched solve;
 - :class:`BoundedProblem`: ``min psi_k`` subject to ``psi_j(u) <= b_j``, constraints that need a
-  simulation each (the design-parameter constraints of :mod:`tsopt.constraints` are cheap
+  simulation each (the design-parameter constraints of :mod:`tsopt.optim.constraints` are cheap
   functions of ``p``); the epsilon-constraint method (:func:`epsilon_constraint`) and the stages
   of the hierarchical method are such problems;
 - :class:`Lexicographic`: the hierarchical (lexicographic) method, a sequence of optimizations
@@ -129,7 +129,7 @@ def _transfer(inner: DesignProblem, owner: DesignProblem) -> None:
 class CriterionBounds(ConstraintSet):
     """A problem's design constraints plus criterion bounds ``h_j = b_j - psi_j(u) >= 0``.
 
-    It is a :class:`~tsopt.constraints.ConstraintSet` (values, Jacobian, violation, SLSQP's and
+    It is a :class:`~tsopt.optim.constraints.ConstraintSet` (values, Jacobian, violation, SLSQP's and
     pycma's forms), so SLSQP, trust-constr and CMA-ES take it unchanged. Each bound costs one
     simulation per new design: with ``gradients=True`` (gradient optimizers) value and exact
     gradient of ``psi_j`` from one solve with sensitivities (the owner's sensitivity method; the

@@ -449,7 +449,7 @@ class TrustNewton(_ScipyGradient):
     """Trust-region Newton with exact second-order information:
     ``scipy.optimize.minimize(method="trust-constr", jac=True, hessp=..., bounds=Bounds(0, 1,
     keep_feasible=True))``, the products ``H(u) v`` from :meth:`DesignProblem.hessp`
-    (:mod:`tsopt.hessian`: directional second-order sensitivities on the compiled and scipy
+    (:mod:`tsopt.optim.hessian`: directional second-order sensitivities on the compiled and scipy
     backends, reverse over reverse on torchdiffeq). Constraints are taken as
     :class:`TrustConstr` takes them (exact Jacobians, BFGS for their Hessians).
 
@@ -466,7 +466,7 @@ class TrustNewton(_ScipyGradient):
             no limit beyond ``maxfun``); a product that would exceed it stops the run.
         gtol: optimality tolerance (gradient of the barrier Lagrangian, scaled units).
         xtol: trust-radius tolerance (scaled units).
-        hessian: a method of :data:`tsopt.hessian.METHODS` (``auto``: see :func:`tsopt.hessian.resolve`).
+        hessian: a method of :data:`tsopt.optim.hessian.METHODS` (``auto``: see :func:`tsopt.optim.hessian.resolve`).
         full_hessian: see above.
     """
 

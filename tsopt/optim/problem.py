@@ -35,13 +35,13 @@ class DesignProblem:
         system, criterion: the model and psi.
         space: the free parameters (the concept).
         solver: integrator settings for the optimization.
-        sensitivity: one of :data:`tsopt.sensitivity.METHODS`.
+        sensitivity: one of :data:`tsopt.optim.gradients.METHODS`.
         fd_step: step in scaled coordinates for ``sensitivity="fd"``.
         failure_penalty: psi reported for failed designs.
         name: a label for logs and results (e.g. the concept).
         constraints: ``h(p) >= 0`` / ``g(p) = 0`` on the design parameters
-            (:class:`tsopt.constraints.Constraint` s or their config mappings); see
-            :mod:`tsopt.constraints` for which optimizers take them.
+            (:class:`tsopt.optim.constraints.Constraint` s or their config mappings); see
+            :mod:`tsopt.optim.constraints` for which optimizers take them.
     """
 
     def __init__(
@@ -129,8 +129,8 @@ class DesignProblem:
     def hessp(self, u, V, method: str = "auto") -> np.ndarray:
         """Hessian-vector products ``H(u) v`` ``(k, h)`` of :attr:`gradient_criterion` at one scaled
         design ``u`` ``(h,)`` for directions ``V`` ``(k, h)`` (or ``(h,)``: returns ``(h,)``), all
-        ``k`` in one batched solve (:func:`tsopt.hessian.hessian_vector_product`, ``method`` one
-        of :data:`tsopt.hessian.METHODS`). Counts its batch members in ``n_simulations`` and the
+        ``k`` in one batched solve (:func:`tsopt.optim.hessian.hessian_vector_product`, ``method`` one
+        of :data:`tsopt.optim.hessian.METHODS`). Counts its batch members in ``n_simulations`` and the
         products in ``n_hessp``; a failed solve gives zeros (no curvature) and is counted."""
         V = np.asarray(V, dtype=float)
         hv = hessian_vector_product(self.system, self.gradient_criterion, self.space, np.asarray(u, dtype=float),

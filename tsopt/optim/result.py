@@ -21,7 +21,7 @@ class OptimizationResult:
         n_failed: simulations that failed (penalized), failure_reasons: counts per reason.
         wall_s: wall time (s). stop_reason: why it stopped. feasible: optimum inside bounds.
         max_violation: the largest constraint violation at the optimum (0 without constraints;
-            ``feasible`` needs it <= ``tsopt.constraints.VIOLATION_TOL``).
+            ``feasible`` needs it <= ``tsopt.optim.constraints.VIOLATION_TOL``).
         objective: what the optimizer minimized when it is not the criterion itself (the smooth
             surrogate a gradient optimizer gets for a non-differentiable criterion); ``psi`` is
             then the surrogate's value and ``psi_tight`` the true criterion's.

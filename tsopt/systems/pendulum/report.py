@@ -7,19 +7,19 @@ from pathlib import Path
 
 import numpy as np
 
-from tsopt.plots import (
+from tsopt.studies.plots import (
     plot_convergence,
     plot_pendulum,
     plot_pendulum_concepts,
     plot_pendulum_designs,
     plot_phase_portraits,
 )
-from tsopt.report import StudyReport, best_per_concept
+from tsopt.studies.report import StudyReport, best_per_concept
 from tsopt.systems.pendulum.model import TABLE4
 
 
 class PendulumReport(StudyReport):
-    """:class:`~tsopt.report.StudyReport` with the paper's Table 4 and Figures 7-8."""
+    """:class:`~tsopt.studies.report.StudyReport` with the paper's Table 4 and Figures 7-8."""
 
     reference_label = "Paper, Table 4"
     reference_key = "paper_table4"

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from tsopt.report import StudyReport
+from tsopt.studies.report import StudyReport
 
 
 class TMDReport(StudyReport):
-    """:class:`~tsopt.report.StudyReport` with Warburton's (1982) optimum as the structural
+    """:class:`~tsopt.studies.report.StudyReport` with Warburton's (1982) optimum as the structural
     concept's reference design (the gain at its nominal value, no active control)."""
 
     reference_label = "Closed form (Warburton 1982)"

@@ -3,31 +3,30 @@
 from __future__ import annotations
 
 from tsopt.criteria import AbstractCriterion
-from tsopt.dynamics.base import AbstractSystem, namespace
+from tsopt.dynamics.base import AbstractSystem, namespace, scalar
 from tsopt.systems.tss.kinematics import Kinematics
 from tsopt.systems.tss.model import TetheredSatelliteSystem
 
 
 class _TSSCriterion(AbstractCriterion):
-    """A criterion of the tether: :meth:`bind` copies what it needs from the model (the state's
-    :class:`~tsopt.systems.tss.kinematics.Kinematics`, ``M_P`` and ``L_T``, plain values), so one
-    criterion object serves any model it is bound to (``simulate`` binds it before each solve)."""
+    """A criterion of the tether: :meth:`bind` copies the state's layout from the model (its
+    :class:`~tsopt.systems.tss.kinematics.Kinematics`); the constants it reads (``M_P``, ``L_T``,
+    the reference orbit) come with the prepared parameters ``p``, so one criterion object serves
+    any model it is bound to (``simulate`` binds it before each solve) and every value of them."""
 
     def __init__(self) -> None:
         super().__init__()
         self._kinematics: Kinematics | None = None
-        self._M_P = self._L_T = float("nan")  # kg, m: set by bind
 
     def bind(self, system: AbstractSystem) -> None:
         if not isinstance(system, TetheredSatelliteSystem):
             raise TypeError(f"{type(self).__name__} needs a TetheredSatelliteSystem, got {type(system).__name__}")
         self._kinematics = system.kinematics
-        self._M_P, self._L_T = system.M_P, system.L_T
 
-    def _bound(self) -> Kinematics:
+    def _bound(self, p) -> Kinematics:
         if self._kinematics is None:
             raise RuntimeError(f"{type(self).__name__}: call bind(system) with a TetheredSatelliteSystem first (simulate does)")
-        return self._kinematics
+        return self._kinematics.at(p)
 
 
 class TSSEnergyCriterion(_TSSCriterion):
@@ -39,10 +38,9 @@ class TSSEnergyCriterion(_TSSCriterion):
     whole tether (our reading of the paper's ``c``: then ``c dl^2 / 2`` is the energy stored in a
     uniformly stretched tether).
 
-    The criterion holds no model: :meth:`bind` copies what it needs (the state's
-    :class:`~tsopt.systems.tss.kinematics.Kinematics`, ``M_P`` and ``L_T``, plain values) and
-    ``EA`` comes with the prepared parameters ``p``, so one criterion object serves any model
-    it is bound to (``simulate`` binds it before each solve).
+    The criterion holds no model: :meth:`bind` copies the state's layout, and ``EA``, ``M_P``,
+    ``L_T`` and the reference orbit come with the prepared parameters ``p``, so one criterion
+    object serves any model it is bound to (``simulate`` binds it before each solve).
 
     Args:
         weight_kinetic, weight_elastic: factors of the two terms.
@@ -55,16 +53,17 @@ class TSSEnergyCriterion(_TSSCriterion):
         self.weight_kinetic, self.weight_elastic = float(weight_kinetic), float(weight_elastic)
 
     def integrand(self, t, x, xdot, p):
-        kin = self._bound()
+        kin = self._bound(p)
         xp = namespace(x)
+        L_T, M_P = scalar(p["L_T"]), scalar(p["M_P"])
         R_abs, V_abs = kin.absolute(t, x)
         RP, VP = R_abs[:, -1], V_abs[:, -1]
         speed = xp.sqrt((VP * VP).sum(-1))
         v_ref = kin.W * xp.sqrt((RP * RP).sum(-1))
         _, L, _, _ = kin.links(x, p["a_P"])
-        dl = L.sum(-1) - self._L_T
-        c_tot = p["EA"] / self._L_T
-        f = self.weight_kinetic * 0.5 * self._M_P * (speed - v_ref) ** 2 + self.weight_elastic * 0.5 * c_tot * dl * dl
+        dl = L.sum(-1) - L_T
+        c_tot = p["EA"] / L_T
+        f = self.weight_kinetic * 0.5 * M_P * (speed - v_ref) ** 2 + self.weight_elastic * 0.5 * c_tot * dl * dl
         return f[:, None]
 
 
@@ -90,15 +89,16 @@ class TSSAttitudeCriterion(_TSSCriterion):
         self.weight_lateral = float(weight_lateral)
 
     def integrand(self, t, x, xdot, p):
-        kin = self._bound()
+        kin = self._bound(p)
         xp = namespace(x)
+        L_T = scalar(p["L_T"])
         cos_a = kin.payload_tether_cos(x, p["a_P"])
         r, _ = kin.split(x)
         rel = r[:, -1] - r[:, 0]  # payload minus station (a translation of the reference orbit cancels)
         co, si = kin.reference_phase(t, xp)
         u = -rel[:, 0] * si + rel[:, 1] * co
         w = rel[:, 2]
-        lateral = (u * u + w * w) / (self._L_T * self._L_T)
+        lateral = (u * u + w * w) / (L_T * L_T)
         return (1.0 - cos_a + self.weight_lateral * lateral)[:, None]
 
     def describe(self) -> str:

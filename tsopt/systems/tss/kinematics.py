@@ -17,12 +17,13 @@ state names ``S_wx`` ...), and the PT1 filter states of the winch's sensor signa
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from tsopt.dynamics.base import namespace
+from tsopt.dynamics.base import namespace, scalar
 from tsopt.dynamics.rigid_body import quat_to_matrix
 from tsopt.dynamics.tether import link_geometry
 
@@ -42,6 +43,11 @@ class Kinematics:
     W: float
     h_S: float
     reference_offset: bool
+
+    def at(self, p) -> Kinematics:
+        """This layout with the reference orbit and attachment of the prepared parameters ``p``
+        (``R0``, ``W``, ``h_S``: numbers, one value per batch member, or traced kernel inputs)."""
+        return dataclasses.replace(self, R0=scalar(p["R0"]), W=scalar(p["W"]), h_S=scalar(p["h_S"]))
 
     @property
     def i_v(self) -> int:  # first velocity component
@@ -106,7 +112,10 @@ class Kinematics:
 
     def attachment_offsets(self, a_P, xp):
         """Attachment offsets along the body x-axes: ``(-h_S, a_P)``, ``(2,)`` or ``(B, 2)``."""
-        return xp.stack([0.0 * a_P - self.h_S, a_P], axis=-1)
+        top = 0.0 * a_P - self.h_S
+        if getattr(top, "shape", ()) != getattr(a_P, "shape", ()):  # h_S per member, a_P shared
+            a_P = a_P + 0.0 * top
+        return xp.stack([top, a_P], axis=-1)
 
     def nodes(self, r, v, R, omega_body, off):
         """Chain nodes: station attachment, particles, payload attachment (positions, velocities)."""

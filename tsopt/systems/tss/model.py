@@ -39,7 +39,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import torch
 
-from tsopt.dynamics.base import AbstractSystem, Params, namespace
+from tsopt.dynamics.base import AbstractSystem, Params, namespace, scalar
 from tsopt.dynamics.control import pt1_rate, winch_force
 from tsopt.dynamics.gravity import MU_EARTH, R_EARTH, gravity_gradient_body, point_gravity, point_potential
 from tsopt.dynamics.rigid_body import cardan_xyz, cross, euler_rate, quat_rate, rotate, rotate_transposed
@@ -56,7 +56,7 @@ from tsopt.systems.tss.parameters import (
     spec_value,
     vec3,
 )
-from tsopt.systems.tss.scenario import equilibrium, expand_batch, start_state
+from tsopt.systems.tss.scenario import equilibrium, expand_batch, per_member, start_state
 
 
 class TetheredSatelliteSystem(AbstractSystem):
@@ -152,7 +152,8 @@ class TetheredSatelliteSystem(AbstractSystem):
             raise ValueError(f"tss: control='{control}' is unknown; allowed: {list(CONTROL_LAWS)}")
         self.n = int(n)
         self.mu = positive("tss", "mu", mu)
-        self.R0 = R_EARTH + positive("tss", "altitude", altitude)  # m, station radius at t = 0
+        self.altitude = positive("tss", "altitude", altitude)  # m
+        self.R0 = R_EARTH + self.altitude  # m, station radius at t = 0
         self.W = math.sqrt(self.mu / self.R0**3)  # rad/s, reference orbit rate
         self.M_S, self.M_P = positive("tss", "M_S", M_S), positive("tss", "M_P", M_P)  # kg
         self.I_S, self.I_P = vec3("I_S", I_S, True), vec3("I_P", I_P, True)  # kg m^2
@@ -160,8 +161,9 @@ class TetheredSatelliteSystem(AbstractSystem):
         self.L_T, self.rho_T = positive("tss", "L_T", L_T), positive("tss", "rho_T", rho_T)  # m, kg/m
         self.control, self.pt1, self.slack = control, bool(pt1), bool(slack)
         self.omega_E = positive("tss", "omega_E", omega_E)  # 1/s
-        self.in_plane = math.radians(float(in_plane_deg))  # rad
-        self.out_of_plane = math.radians(float(out_of_plane_deg))  # rad
+        self.in_plane_deg, self.out_of_plane_deg = float(in_plane_deg), float(out_of_plane_deg)  # deg
+        self.in_plane = math.radians(self.in_plane_deg)  # rad
+        self.out_of_plane = math.radians(self.out_of_plane_deg)  # rad
         self.longitudinal = float(longitudinal_m)  # m
         self.payload_spin = vec3("payload_spin", payload_spin)  # rad/s
         self.t_end = positive("tss", "t_end", t_end)
@@ -189,11 +191,7 @@ class TetheredSatelliteSystem(AbstractSystem):
         N = self.n + 2
         self.N = N
         self.kinematics = Kinematics(N=N, R0=self.R0, W=self.W, h_S=self.h_S, reference_offset=self.reference_offset)
-        inv_m = np.array([1.0 / self.M_S] + [1.0 / self.m] * self.n + [1.0 / self.M_P])[:, None]  # 1/kg
-        I2 = np.array([self.I_S, self.I_P])  # kg m^2, (2, 3)
-        inv_M = np.array([[1.0 / self.M_S], [1.0 / self.M_P]])  # 1/kg
-        self._consts_np = {"inv_m": inv_m, "I": I2, "inv_M": inv_M}
-        self._consts_torch = {key: torch.tensor(v, dtype=torch.float64) for key, v in self._consts_np.items()}
+        self._const_arrays: dict = {}
         names = []
         for comps in (("x", "y", "z"), ("vx", "vy", "vz")):
             for i in range(N):
@@ -207,18 +205,53 @@ class TetheredSatelliteSystem(AbstractSystem):
         self.i_v, self.i_q, self.i_w, self.i_f = kin.i_v, kin.i_q, kin.i_w, kin.i_f
 
     # -- parameters -----------------------------------------------------------------------
+    def constants(self) -> dict[str, float]:
+        """The scalar constants, run-time inputs of the compiled kernels, each may be given per
+        batch member: ``mu`` (m^3/s^2), ``altitude`` (m), ``M_S``, ``M_P`` (kg), ``h_S`` (m),
+        ``L_T`` (m), ``rho_T`` (kg/m), ``omega_E`` (1/s), ``max_strain`` (-), the principal moments
+        ``I_S_x .. I_P_z`` (kg m^2), the scenario's ``in_plane_deg``, ``out_of_plane_deg`` (deg),
+        ``longitudinal_m`` (m) and ``payload_spin_x .. _z`` (rad/s). The particle count ``n``, the
+        control law and the switches are structure: another value is another model."""
+        out = {"mu": self.mu, "altitude": self.altitude, "M_S": self.M_S, "M_P": self.M_P, "h_S": self.h_S,
+               "L_T": self.L_T, "rho_T": self.rho_T, "omega_E": self.omega_E, "max_strain": self.max_strain}
+        for body, moments in (("S", self.I_S), ("P", self.I_P)):
+            out.update({f"I_{body}_{axis}": v for axis, v in zip("xyz", moments)})
+        out.update({"in_plane_deg": self.in_plane_deg, "out_of_plane_deg": self.out_of_plane_deg,
+                    "longitudinal_m": self.longitudinal})
+        out.update({f"payload_spin_{axis}": v for axis, v in zip("xyz", self.payload_spin)})
+        return out
+
+    def _derived(self, k: Mapping[str, float]) -> dict[str, float]:
+        """The constants the equations read, from the model's constants, in Python floats as the
+        constructor computes them (so a batch of scenarios equals their solo models bit for bit)."""
+        R0 = R_EARTH + k["altitude"]
+        m, _, _, l0 = element_parameters(k["rho_T"], 1.0, 1.0, k["L_T"], self.n)
+        return {
+            "R0": R0, "W": math.sqrt(k["mu"] / R0**3), "m": m, "l0": l0,
+            "inv_M_S": 1.0 / k["M_S"], "inv_m": 1.0 / m, "inv_M_P": 1.0 / k["M_P"],
+            # a link longer than this (centre-of-mass distance squared, m^2) blew up
+            "max_link2": ((1.0 + k["max_strain"]) * l0 + k["h_S"] + 10.0) ** 2,
+            "in_plane": math.radians(k["in_plane_deg"]), "out_of_plane": math.radians(k["out_of_plane_deg"]),
+        }
+
     def prepare(self, p: Params) -> dict[str, torch.Tensor]:
         EA, D = p["EA"], p["D"]
-        _, c, d, _ = element_parameters(self.rho_T, EA, D, self.L_T, self.n)  # eqs. (9)-(12)
+        device = EA.device
+        names = self.constant_names()
+        const = per_member(self._derived, {k: scalar(p[k]) for k in names}, device)
+        rho_T, L_T = scalar(p["rho_T"]), scalar(p["L_T"])
+        _, c, d, _ = element_parameters(rho_T, EA, D, L_T, self.n)  # eqs. (9)-(12)
         out = {"EA": EA, "D": D, "a_P": p["a_P"], "c": c, "d": d}
         for gain in GAINS:
-            out[gain] = p[gain] if gain in p else torch.zeros((), dtype=torch.float64, device=EA.device)
+            out[gain] = p[gain] if gain in p else torch.zeros((), dtype=torch.float64, device=device)
         if self.normalized_gains:  # Table 2's units: k1 / c_1, k2 / d_1
             out["k1"], out["k2"] = out["k1"] * c, out["k2"] * d
+        out.update({k: p[k] for k in names})
+        out.update({k: torch.as_tensor(v, dtype=torch.float64, device=device) for k, v in const.items()})
         if self.winch_reference == "equilibrium":  # the first link's length in the uncontrolled equilibrium
-            out["l_set"] = self.l0 + equilibrium(self, out)["stretch"][:, 0]
+            out["l_set"] = scalar(out["l0"]) + equilibrium(self, out)["stretch"][:, 0]
         else:
-            out["l_set"] = torch.full((), self.l0, dtype=torch.float64, device=EA.device)
+            out["l_set"] = out["l0"]
         return out
 
     def physical_values(self, params: Mapping[str, float]) -> dict[str, float]:
@@ -235,53 +268,75 @@ class TetheredSatelliteSystem(AbstractSystem):
 
     def links(self, t, x, p):
         """Link vectors ``(B, n+1, 3)``, lengths and length rates ``(B, n+1)`` (m, m/s)."""
-        d, L, Ldot, _ = self.kinematics.links(x, p["a_P"])
+        d, L, Ldot, _ = self.kinematics.at(p).links(x, p["a_P"])
         return d, L, Ldot
 
     # -- equations of motion --------------------------------------------------------------
-    def _signals(self, cs, d0, dv0, L0, Ldot0, xp, l_set):
+    def _signals(self, cs, d0, dv0, L0, Ldot0, xp, l_set, W):
         """Sensor signals: first-link length minus ``l_set`` (its rest length, or its equilibrium
         length, see ``winch_reference``) and its rate, in-plane tether angle and rate (eq. 24).
 
         ``theta = atan(a / b)``: ``a`` the along-track and ``b`` the downward component of the
-        first link in the reference orbital frame ``(e_r, e_t)`` that rotates at ``W``;
+        first link in the reference orbital frame ``(e_r, e_t)`` that rotates at ``W`` (rad/s);
         ``cs = (cos W t, sin W t)``.
         """
         co, si = cs
         a = -d0[:, 0] * si + d0[:, 1] * co
         b = -(d0[:, 0] * co + d0[:, 1] * si)
-        adot = -dv0[:, 0] * si + dv0[:, 1] * co + self.W * b
-        bdot = -(dv0[:, 0] * co + dv0[:, 1] * si) - self.W * a
+        adot = -dv0[:, 0] * si + dv0[:, 1] * co + W * b
+        bdot = -(dv0[:, 0] * co + dv0[:, 1] * si) - W * a
         theta = xp.arctan(a / b) if xp is np else torch.atan(a / b)
         theta_dot = (adot * b - a * bdot) / (a * a + b * b)
         return xp.stack([L0 - l_set, Ldot0, theta, theta_dot], axis=-1)
 
-    def _consts(self, xp, x):
-        """Inverse masses and body inertias as numpy or torch arrays on ``x``'s device."""
+    def _consts(self, xp, x, p):
+        """Inverse masses ``(N, 1)`` and ``(2, 1)`` and body inertias ``(2, 3)`` (with a leading
+        batch dimension where a constant varies per member), as numpy or torch arrays on ``x``'s
+        device, or object arrays of the traced kernel inputs."""
+        keys = ("inv_M_S", "inv_m", "inv_M_P", "I_S_x", "I_S_y", "I_S_z", "I_P_x", "I_P_y", "I_P_z")
+        v = [scalar(p[k]) for k in keys]
+        if all(isinstance(a, float) for a in v):  # one value each: arrays of numbers, made once
+            key = (xp is np, None if xp is np else x.device, tuple(v))
+            if key not in self._const_arrays:
+                arrays = {"inv_m": np.array([v[0]] + [v[1]] * self.n + [v[2]])[:, None], "I": np.array([v[3:6], v[6:9]]),
+                          "inv_M": np.array([[v[0]], [v[2]]])}
+                if xp is not np:
+                    arrays = {k: torch.tensor(a, dtype=torch.float64, device=x.device) for k, a in arrays.items()}
+                self._const_arrays = {key: arrays}  # the latest only: a sweep must not grow it
+            return self._const_arrays[key]
+        if not any(isinstance(a, (torch.Tensor, np.ndarray)) for a in v):  # traced: scalar nodes
+            return {"inv_m": np.array([v[0]] + [v[1]] * self.n + [v[2]], dtype=object)[:, None],
+                    "I": np.array([v[3:6], v[6:9]], dtype=object), "inv_M": np.array([[v[0]], [v[2]]], dtype=object)}
+        # some per member (B,): stacked along the last axes, (B, ., .)
+        B = max(int(np.prod(getattr(a, "shape", ()))) for a in v)
         if xp is np:
-            return self._consts_np
-        if self._consts_torch["I"].device != x.device:
-            self._consts_torch = {key: v.to(x.device) for key, v in self._consts_torch.items()}
-        return self._consts_torch
+            col = [np.broadcast_to(np.asarray(a, dtype=np.float64), (B,)) for a in v]
+            stack = np.stack
+        else:
+            col = [torch.as_tensor(a, dtype=torch.float64, device=x.device).expand(B) for a in v]
+            stack = torch.stack
+        return {"inv_m": stack([col[0]] + [col[1]] * self.n + [col[2]], -1)[..., None],
+                "I": stack([stack(col[3:6], -1), stack(col[6:9], -1)], -2), "inv_M": stack([col[0], col[2]], -1)[..., None]}
 
     def rhs(self, t, x, p):
         xp = namespace(x)
-        kin = self.kinematics
-        consts = self._consts(xp, x)
+        kin = self.kinematics.at(p)
+        consts = self._consts(xp, x, p)
+        mu, W = scalar(p["mu"]), scalar(p["W"])
         B, N = x.shape[0], self.N
         r, v = kin.split(x)
         q, R, omega_body = kin.bodies(x)
         off = kin.attachment_offsets(p["a_P"], xp)  # (2,) or (B, 2)
         nodes, nodes_vel = kin.nodes(r, v, R, omega_body, off)
         d, L, Ldot = link_geometry(nodes, nodes_vel)
-        T = link_tension(L, Ldot, p["c"], p["d"], self.l0, self.slack)  # eqs. (20)-(21)
+        T = link_tension(L, Ldot, p["c"], p["d"], scalar(p["l0"]), self.slack)  # eqs. (20)-(21)
         cs = kin.reference_phase(t, xp)
         filt = x[:, self.i_f : self.i_f + 4]
         if self.control == "none":  # nothing reads the sensors: the filter states stay constant
             dfilt = 0.0 * filt
         else:
-            signals = self._signals(cs, d[:, 0], nodes_vel[:, 1] - nodes_vel[:, 0], L[:, 0], Ldot[:, 0], xp, p["l_set"])
-            dfilt = pt1_rate(filt, signals, self.omega_E)
+            signals = self._signals(cs, d[:, 0], nodes_vel[:, 1] - nodes_vel[:, 0], L[:, 0], Ldot[:, 0], xp, p["l_set"], W)
+            dfilt = pt1_rate(filt, signals, scalar(p["omega_E"]))
             s = filt if self.pt1 else signals
             F_act = winch_force(p["k1"], p["k2"], p["k3"], p["k4"], p["k5"], s[:, 0], s[:, 1], s[:, 2], s[:, 3])
             # The winch pulls particle 1 towards the station with F_act (x_S - x_1) / l_S (eq. 23ff)
@@ -293,15 +348,15 @@ class TetheredSatelliteSystem(AbstractSystem):
             R_abs = r + Xref
         else:
             R_abs = r
-        g = point_gravity(R_abs, self.mu)  # eq. (19)
+        g = point_gravity(R_abs, mu)  # eq. (19)
         ends = slice(None, None, N - 1)
         Fatt = F[:, ends]  # (B, 2, 3) attachment forces on S and P
-        tau, F2 = gravity_gradient_body(rotate_transposed(R, R_abs[:, ends]), consts["I"], self.mu, potential=False)
+        tau, F2 = gravity_gradient_body(rotate_transposed(R, R_abs[:, ends]), consts["I"], mu, potential=False)
         acc = g + F * consts["inv_m"]
         F2w = rotate(R, F2) * consts["inv_M"]
         acc = xp.concatenate([acc[:, :1] + F2w[:, :1], acc[:, 1:-1], acc[:, -1:] + F2w[:, 1:]], axis=1)
         if self.reference_offset:  # minus the reference orbit's acceleration -W^2 X_ref
-            acc = acc + (self.W * self.W) * Xref
+            acc = acc + (W * W) * Xref
         # torque of the attachment force about the centre of mass, body frame:
         # b x (R^T F) with b = (a, 0, 0) is (0, -a F_z, a F_y)
         Fb = rotate_transposed(R, Fatt)
@@ -319,7 +374,9 @@ class TetheredSatelliteSystem(AbstractSystem):
         dd = r[:, 1:] - r[:, :-1]
         L2 = (dd * dd).sum(-1)
         # centre-of-mass distances; the end links also span the attachment offsets
-        lim = ((1.0 + self.max_strain) * self.l0 + self.h_S + 10.0) ** 2
+        lim = scalar(p["max_link2"])
+        if not isinstance(lim, float) and getattr(lim, "ndim", 0) == 1:  # one limit per member
+            lim = lim[:, None]
         ok = (L2 < lim).all(-1) if xp is torch else np.all(L2 < lim, axis=-1)
         return ok
 
@@ -330,10 +387,11 @@ class TetheredSatelliteSystem(AbstractSystem):
 
     def initial_state(self, p: Params) -> torch.Tensor:
         """The scenario's start: the equilibrium moved by this model's offsets, filter at rest."""
-        longitudinal = self.longitudinal
+        longitudinal = scalar(p["longitudinal_m"])
         if self.offset_energy_fixed:  # the same offset energy EA dl^2 / (2 L_T) for every EA
             longitudinal = longitudinal * torch.sqrt(self.EA.nominal / p["EA"])
-        x0 = start_state(self, p, self.in_plane, self.out_of_plane, longitudinal, self.payload_spin)
+        spin = [scalar(p[f"payload_spin_{axis}"]) for axis in "xyz"]
+        x0 = start_state(self, p, scalar(p["in_plane"]), scalar(p["out_of_plane"]), longitudinal, spin)
         return self._filter_start(x0, p)
 
     def equilibrium_state(self, p: Params) -> torch.Tensor:
@@ -345,9 +403,11 @@ class TetheredSatelliteSystem(AbstractSystem):
         """Set the filter states to the sensor signals of the initial state (filter at rest)."""
         B = x0.shape[0]
         a_P = expand_batch(p["a_P"], B).to(x0.dtype)
-        d, L, Ldot, nodes_vel = self.kinematics.links(x0, a_P)
-        cs = self.kinematics.reference_phase(torch.tensor(0.0, dtype=torch.float64), torch)
-        sig = self._signals(cs, d[:, 0], nodes_vel[:, 1] - nodes_vel[:, 0], L[:, 0], Ldot[:, 0], torch, p["l_set"])
+        kin = self.kinematics.at(p)
+        d, L, Ldot, nodes_vel = kin.links(x0, a_P)
+        cs = kin.reference_phase(torch.tensor(0.0, dtype=torch.float64), torch)
+        sig = self._signals(cs, d[:, 0], nodes_vel[:, 1] - nodes_vel[:, 0], L[:, 0], Ldot[:, 0], torch, p["l_set"],
+                            scalar(p["W"]))
         return torch.cat([x0[:, : self.i_f], sig.to(x0.dtype)], dim=-1)
 
     # -- diagnostics ----------------------------------------------------------------------
@@ -359,17 +419,19 @@ class TetheredSatelliteSystem(AbstractSystem):
         Totals are ~1e13 J and ~1e16 kg m^2/s; float64 resolves them to ~1e-3 J and ~1 kg m^2/s.
         """
         xp = namespace(x)
-        consts = self._consts(xp, x)
-        q, R, omega_body = self.kinematics.bodies(x)
-        R_abs, V_abs = self.absolute(t, x)
-        mass = 1.0 / consts["inv_m"][:, 0]
+        consts = self._consts(xp, x, p)
+        kin = self.kinematics.at(p)
+        mu = scalar(p["mu"])
+        q, R, omega_body = kin.bodies(x)
+        R_abs, V_abs = kin.absolute(t, x)
+        mass = 1.0 / consts["inv_m"][..., 0]
         kinetic = 0.5 * (mass * (V_abs * V_abs).sum(-1)).sum(-1)
         kinetic = kinetic + 0.5 * (consts["I"] * omega_body * omega_body).sum(-1).sum(-1)
-        pot = (mass * point_potential(R_abs, self.mu)).sum(-1)
+        pot = (mass * point_potential(R_abs, mu)).sum(-1)
         ends = slice(None, None, self.N - 1)
-        _, _, V2 = gravity_gradient_body(rotate_transposed(R, R_abs[:, ends]), consts["I"], self.mu)
+        _, _, V2 = gravity_gradient_body(rotate_transposed(R, R_abs[:, ends]), consts["I"], mu)
         _, L, _ = self.links(t, x, p)
-        E = kinetic + pot + V2.sum(-1) + elastic_energy(L, p["c"], self.l0, self.slack)
+        E = kinetic + pot + V2.sum(-1) + elastic_energy(L, p["c"], scalar(p["l0"]), self.slack)
         H = (mass[:, None] * cross(R_abs, V_abs)).sum(1) + rotate(R, consts["I"] * omega_body).sum(1)
         return E, H
 

@@ -1,6 +1,6 @@
 """The report of the tether's longitudinal optimization (section 3.4.1): Table 2 and Figure 5.
 
-:class:`TSSLongitudinalReport` is the generic :class:`~tsopt.report.StudyReport` with Table 2's
+:class:`TSSLongitudinalReport` is the generic :class:`~tsopt.studies.report.StudyReport` with Table 2's
 optimized gains as the reference design, Table 2 itself (initial, optimized by each optimizer,
 the paper's optimum, limits) in the paper's normalized units and in physical units, and the
 paper's Figure 5:
@@ -28,8 +28,8 @@ from scipy.signal import butter, filtfilt
 from tsopt.dynamics.tether import elastic_energy
 from tsopt.integrate import Solver, simulate
 from tsopt.params import design_parameters
-from tsopt.plots import line_color, plot_convergence, plt, save
-from tsopt.report import StudyReport, tight
+from tsopt.studies.plots import line_color, plot_convergence, plt, save
+from tsopt.studies.report import StudyReport, tight
 from tsopt.systems.tss.criteria import TSSAttitudeCriterion, TSSEnergyCriterion
 from tsopt.systems.tss.parameters import GAIN_UNITS
 

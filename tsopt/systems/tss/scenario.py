@@ -13,13 +13,13 @@ so the start is at rest in the orbital frame. The offsets are arguments of
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-from tsopt.dynamics.base import Params
+from tsopt.dynamics.base import Params, scalar
 from tsopt.dynamics.rigid_body import quat_from_axis_angle, quat_mul, quat_to_matrix
 
 if TYPE_CHECKING:
@@ -35,6 +35,24 @@ def batch_size(p) -> int:
 
 def expand_batch(v, B):
     return v.expand(B) if v.ndim == 1 else v.reshape(1).expand(B)
+
+
+def per_member(fn: Callable[[Mapping[str, float]], dict], values: Mapping[str, object], device=None) -> dict:
+    """``fn`` of plain floats, applied member by member where some of ``values`` are ``(B,)``
+    tensors (one value per batch member), else once: ``{name: float}`` or ``{name: (B,) tensor}``.
+    Derived constants are Python arithmetic on Python floats, the same whatever the batch."""
+    batched = {k: v.detach().reshape(-1) for k, v in values.items() if isinstance(v, torch.Tensor)}
+    if not batched:
+        return fn(values)
+    B = max(v.numel() for v in batched.values())
+    rows = [fn({k: (float(batched[k][b if batched[k].numel() > 1 else 0]) if k in batched else v)
+                for k, v in values.items()}) for b in range(B)]
+    return {k: torch.tensor([r[k] for r in rows], dtype=torch.float64, device=device) for k in rows[0]}
+
+
+def _col(v):
+    """A per-member ``(B,)`` value as a column ``(B, 1)`` against ``(B, k)`` arrays; numbers as they are."""
+    return v[:, None] if isinstance(v, torch.Tensor) and v.ndim == 1 else v
 
 
 def equilibrium(system: TetheredSatelliteSystem, p: Params) -> dict[str, torch.Tensor]:
@@ -69,27 +87,33 @@ def equilibrium(system: TetheredSatelliteSystem, p: Params) -> dict[str, torch.T
     c = expand_batch(c, B).to(dt)
     k1 = expand_batch(k1, B).to(dt)
     a_P = expand_batch(a_P, B).to(dt)
-    n, mu, R0, l0, m = system.n, system.mu, system.R0, system.l0, system.m
+    n = system.n
+    mu, R0, l0, m = (scalar(p[k]) for k in ("mu", "R0", "l0", "m"))
+    M_S, M_P, h_S = scalar(p["M_S"]), scalar(p["M_P"]), scalar(p["h_S"])
+    IS = [scalar(p[f"I_S_{a}"]) for a in "xyz"]
+    IP = [scalar(p[f"I_P_{a}"]) for a in "xyz"]
     link_stiffness = torch.cat([(c + k1)[:, None], c[:, None].expand(B, n)], dim=1)  # N/m, incl. k1
     idx = torch.arange(1, n + 2, dtype=torch.float64, device=ref.device)
-    top = -system.h_S  # offset of the station attachment
-    rho_att = top - idx * l0  # unstretched node offsets: particles 1..n, payload attachment
+    top = -h_S  # offset of the station attachment
+    rho_att = _col(top) - idx * _col(l0)  # unstretched node offsets: particles 1..n, payload attachment
     rho_att = rho_att.to(c.dtype).expand(B, n + 1)
-    omega2 = torch.full((B,), mu / R0**3, dtype=c.dtype, device=ref.device)  # w_e^2, 1/s^2
-    IS, IP = system.I_S, system.I_P
+    if isinstance(mu / R0**3, float):
+        omega2 = torch.full((B,), mu / R0**3, dtype=c.dtype, device=ref.device)  # w_e^2, 1/s^2
+    else:
+        omega2 = torch.as_tensor(mu / R0**3, device=ref.device).to(c.dtype).expand(B)
     for _ in range(EQUILIBRIUM_SWEEPS):
-        r_part = R0 + rho_att[:, :n]
+        r_part = _col(R0) + rho_att[:, :n]
         rP = R0 + rho_att[:, n] - a_P
-        g_part = mu / (r_part * r_part) - omega2[:, None] * r_part  # inward excess (m/s^2)
+        g_part = _col(mu) / (r_part * r_part) - omega2[:, None] * r_part  # inward excess (m/s^2)
         F2P = -1.5 * mu * (IP[1] + IP[2] - 2.0 * IP[0]) / rP**4  # radial, outward positive
-        T_n = system.M_P * (mu / (rP * rP) - omega2 * rP) - F2P
+        T_n = M_P * (mu / (rP * rP) - omega2 * rP) - F2P
         # T_{i-1} = T_i + m g_i: reversed cumulative sum
-        weight_below = torch.flip(torch.cumsum(torch.flip(m * g_part, [1]), 1), [1])
+        weight_below = torch.flip(torch.cumsum(torch.flip(_col(m) * g_part, [1]), 1), [1])
         T = torch.cat([T_n[:, None] + weight_below, T_n[:, None]], dim=1)  # links 0..n
         F2S = -1.5 * mu * (IS[1] + IS[2] - 2.0 * IS[0]) / R0**4
-        omega2 = (mu / R0**2 + (T[:, 0] - F2S) / system.M_S) / R0
+        omega2 = (mu / R0**2 + (T[:, 0] - F2S) / M_S) / R0
         stretch = T / link_stiffness
-        rho_att = top - torch.cumsum(l0 + stretch, dim=1)
+        rho_att = _col(top) - torch.cumsum(_col(l0) + stretch, dim=1)
     rho = torch.cat([torch.zeros_like(rho_att[:, :1]), rho_att[:, :n], (rho_att[:, n] - a_P)[:, None]], dim=1)
     return {"rho": rho, "T": T, "w": torch.sqrt(omega2), "stretch": stretch, "attach_P": rho_att[:, n]}
 
@@ -106,52 +130,75 @@ def offset_rotation(in_plane: float, out_of_plane: float) -> np.ndarray:
 def start_state(
     system: TetheredSatelliteSystem,
     p: Params,
-    in_plane: float = 0.0,
-    out_of_plane: float = 0.0,
-    longitudinal: float = 0.0,
-    payload_spin: Sequence[float] = (0.0, 0.0, 0.0),
+    in_plane=0.0,
+    out_of_plane=0.0,
+    longitudinal=0.0,
+    payload_spin: Sequence = (0.0, 0.0, 0.0),
 ) -> torch.Tensor:
     """The equilibrium moved by the scenario's offsets, filter states zero, ``(B, n_state)``.
 
     Args:
         system: the model. p: prepared parameters.
-        in_plane, out_of_plane: rigid rotation of the straight tether (rad).
+        in_plane, out_of_plane: rigid rotation of the straight tether (rad): numbers, or
+            ``(B,)`` tensors (one per member).
         longitudinal: payload displacement along the tether (m): a number, or a tensor ``()`` /
             ``(B,)`` (per design, e.g. scaled with EA).
-        payload_spin: extra payload body angular velocity (rad/s).
+        payload_spin: extra payload body angular velocity (rad/s), three numbers or ``(B,)``.
     """
     eq = equilibrium(system, p)
     rho, omega_e = eq["rho"], eq["w"]
     B, N = rho.shape[0], system.N
     dt = rho.dtype
     dev = rho.device
-    q_off = offset_rotation(in_plane, out_of_plane)
-    R_off = quat_to_matrix(q_off)
-    tether_dir = torch.tensor(R_off @ np.array([-1.0, 0.0, 0.0]), dtype=torch.float64, device=dev)
+    h_S, R0, W = scalar(p["h_S"]), scalar(p["R0"]), scalar(p["W"])
+    angles = per_member(lambda a: {"ip": a["ip"], "op": a["op"]}, {"ip": in_plane, "op": out_of_plane})
+    if isinstance(angles["ip"], float):
+        q_off = offset_rotation(in_plane, out_of_plane)
+        R_off = quat_to_matrix(q_off)
+        tether_dir = torch.tensor(R_off @ np.array([-1.0, 0.0, 0.0]), dtype=torch.float64, device=dev)
+        zb = torch.tensor(R_off.T @ np.array([0.0, 0.0, 1.0]), dtype=torch.float64, device=dev)
+        qP = torch.tensor(q_off, dtype=torch.float64, device=dev).expand(B, 4)
+    else:  # one rotation per member
+        ip, op = (angles[k].expand(B) if angles[k].numel() == 1 else angles[k] for k in ("ip", "op"))
+        q_all = np.stack([offset_rotation(float(a), float(b)) for a, b in zip(ip, op)])
+        R_all = quat_to_matrix(q_all)
+        tether_dir = torch.tensor(R_all @ np.array([-1.0, 0.0, 0.0]), dtype=torch.float64, device=dev)[:, None, :]
+        zb = torch.tensor(np.einsum("bji,j->bi", R_all, np.array([0.0, 0.0, 1.0])), dtype=torch.float64, device=dev)
+        qP = torch.tensor(q_all, dtype=torch.float64, device=dev)
     # distance along the tether from the station attachment, then the longitudinal field
-    s = (-system.h_S) - rho[:, 1:]  # (B, n+1) particles and payload CM
-    s_att = (-system.h_S) - eq["attach_P"]
+    s = _col(-h_S) - rho[:, 1:]  # (B, n+1) particles and payload CM
+    s_att = (-h_S) - eq["attach_P"]
     if torch.is_tensor(longitudinal) and longitudinal.ndim == 1:  # per design (B,)
         longitudinal = longitudinal[:, None]
     s = s * (1.0 + longitudinal / s_att[:, None])
-    base = torch.tensor([-system.h_S, 0.0, 0.0], dtype=torch.float64, device=dev)
+    if isinstance(h_S, float):
+        base = torch.tensor([-h_S, 0.0, 0.0], dtype=torch.float64, device=dev)
+    else:
+        base = torch.stack([-h_S, 0.0 * h_S, 0.0 * h_S], dim=-1)[:, None, :]
     pos_t = base + s[..., None] * tether_dir  # (B, n+1, 3)
     pos = torch.cat([torch.zeros(B, 1, 3, dtype=dt, device=dev), pos_t.to(dt)], dim=1)  # offsets from (R0, 0, 0)
     # rigid rotation at w_e about z: V = w_e z x X_abs, minus the reference velocity (0, R0 W, 0)
     rate = omega_e[:, None]
     vel = torch.stack(
-        [-rate * pos[..., 1], rate * pos[..., 0] + system.R0 * (omega_e - system.W)[:, None], 0.0 * pos[..., 2]], dim=-1
+        [-rate * pos[..., 1], rate * pos[..., 0] + _col(R0 * (omega_e - W)), 0.0 * pos[..., 2]], dim=-1
     )
     if not system.reference_offset:
-        pos = pos + torch.tensor([system.R0, 0.0, 0.0], dtype=torch.float64, device=dev)
-        vel = vel + torch.tensor([0.0, system.R0 * system.W, 0.0], dtype=torch.float64, device=dev)
+        if isinstance(R0, float):
+            pos = pos + torch.tensor([R0, 0.0, 0.0], dtype=torch.float64, device=dev)
+            vel = vel + torch.tensor([0.0, R0 * W, 0.0], dtype=torch.float64, device=dev)
+        else:
+            zero = 0.0 * R0
+            pos = pos + torch.stack([R0, zero, zero], dim=-1)[:, None, :]
+            vel = vel + torch.stack([zero, R0 * W, zero], dim=-1)[:, None, :]
     qS = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64, device=dev).expand(B, 4)
-    qP = torch.tensor(q_off, dtype=torch.float64, device=dev).expand(B, 4)
     zero = torch.zeros_like(omega_e)
     omega_S = torch.stack([zero, zero, omega_e], dim=-1)
     # payload body rate: the orbital rate about the inertial z in body components, plus spin
-    zb = torch.tensor(R_off.T @ np.array([0.0, 0.0, 1.0]), dtype=torch.float64, device=dev)
-    omega_P = omega_e[:, None] * zb + torch.tensor(payload_spin, dtype=torch.float64, device=dev)
+    if all(isinstance(w, float) for w in payload_spin):
+        spin = torch.tensor(payload_spin, dtype=torch.float64, device=dev)
+    else:
+        spin = torch.stack([torch.as_tensor(w, dtype=torch.float64, device=dev).expand(B) for w in payload_spin], dim=-1)
+    omega_P = omega_e[:, None] * zb + spin
     filt = torch.zeros(B, 4, dtype=dt, device=dev)  # the model sets them to the signals of this state
     parts = [pos.reshape(B, 3 * N), vel.reshape(B, 3 * N), qS.to(dt), qP.to(dt), omega_S, omega_P.to(dt), filt]
     return torch.cat([t.to(dt) for t in parts], dim=-1)

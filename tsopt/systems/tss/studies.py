@@ -1,8 +1,8 @@
 """Simulation studies of the tethered satellite system (paper section 3.3, Table 1, Figures 3-4).
 
-Each function is an ``analysis.fn`` of :func:`tsopt.study.run`: ``fn(cfg, output_dir)`` builds
+Each function is an ``analysis.fn`` of :func:`tsopt.studies.run.run`: ``fn(cfg, output_dir)`` builds
 the system from ``cfg.system.model``, simulates with ``cfg.solver``, writes figures (PNG and
-PDF, :func:`tsopt.plots.save`), the trajectory data (``trajectory.npz``), ``results.md`` (the
+PDF, :func:`tsopt.studies.plots.save`), the trajectory data (``trajectory.npz``), ``results.md`` (the
 tables, with units) and, last, ``results.json`` into ``output_dir`` and returns the record.
 ``cfg.analysis`` holds the study's own settings (output step, convergence check, ...). Each phase
 is logged on the ``tsopt`` logger (``progress=true``).
@@ -25,7 +25,7 @@ from hydra.utils import instantiate
 
 from tsopt.integrate import Solver, simulate
 from tsopt.params import design_parameters
-from tsopt.plots import plt, save
+from tsopt.studies.plots import plt, save
 from tsopt.systems.tss.linear import (
     MODE_KEYS,
     TABLE1_MODI,
@@ -35,7 +35,7 @@ from tsopt.systems.tss.linear import (
     modes,
 )
 from tsopt.systems.tss.model import TetheredSatelliteSystem
-from tsopt.tracking import write_atomic
+from tsopt.studies.tracking.records import write_atomic
 
 log = logging.getLogger("tsopt")
 

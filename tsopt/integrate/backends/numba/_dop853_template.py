@@ -93,7 +93,7 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ne, ys):
 
     The error norm and the initial step control the first ``ne`` components: all of them, or
     the values ``[x, q]`` only (``N + NF``), so that forward sensitivities ride on the values'
-    steps (CVODES' ``errconS = False``; see tsopt.integrate.compiled)."""
+    steps (CVODES' ``errconS = False``; see tsopt.integrate.backends.numba.kernels)."""
     m = y0.shape[0]
     T = t_eval.shape[0]
     K = np.empty((16, m))

@@ -22,9 +22,9 @@ from tsopt.integrate import Solver, simulate
 from tsopt.optim.multicriteria import criteria_at_many
 from tsopt.optim import DesignProblem, OptimizationResult, minimize_lockstep, psi_at_many
 from tsopt.params import GROUPS, DesignSpace, design_parameters
-from tsopt.report import StudyReport, best_per_concept
-from tsopt.report import tight as tight_psi
-from tsopt.rundir import (
+from tsopt.studies.report import StudyReport, best_per_concept
+from tsopt.studies.report import tight as tight_psi
+from tsopt.studies.rundir import (
     CHECKPOINT,
     RunDirError,
     RunDirLock,
@@ -37,8 +37,8 @@ from tsopt.rundir import (
     stored_config,
 )
 from tsopt.optim.gradients import check_sensitivity
-from tsopt.termination import pending
-from tsopt.tracking import (
+from tsopt.studies.termination import pending
+from tsopt.studies.tracking.records import (
     AbstractTracker,
     HistoryCSV,
     NullTracker,
@@ -111,7 +111,7 @@ def _label(concept: str, optimizer: str) -> str:
 
 
 class _Checkpoint:
-    """``checkpoint.json`` of a study (data only, see :mod:`tsopt.rundir`): finished results and
+    """``checkpoint.json`` of a study (data only, see :mod:`tsopt.studies.rundir`): finished results and
     optimizer states, tagged with the config they belong to, saved atomically."""
 
     def __init__(self, out: Path, data: dict) -> None:
@@ -291,7 +291,7 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike | None = None) -> dict:
 
     ``resume=true`` continues the study whose ``checkpoint.json`` is in the output directory
     (e.g. ``hydra.run.dir=<old run>``); ``resume=<dir>`` continues the one in ``<dir>``; the
-    config must be the one that run had (:mod:`tsopt.rundir`). A directory holding a completed
+    config must be the one that run had (:mod:`tsopt.studies.rundir`). A directory holding a completed
     run is refused unless ``overwrite=true``, one that another process runs in always.
     Returns the ``results.json`` content.
     """

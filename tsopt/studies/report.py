@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from tsopt.params import design_parameters
-from tsopt.plots import plot_convergence, plot_states
+from tsopt.studies.plots import plot_convergence, plot_states
 
 
 def tight(r: Mapping, key: str = "psi") -> float:
@@ -63,7 +63,7 @@ class StudyReport:
             runs: result records (``OptimizationResult.to_dict()`` with ``psi_tight``).
             reference: ``[{"concept", "params", "psi"}]``: reference designs with their psi
                 in this model.
-            combined: the separate optima applied together (see ``tsopt.study``).
+            combined: the separate optima applied together (see ``tsopt.studies.run``).
         """
         params = design_parameters(system)
         names = list(params)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from tsopt.tracking import HISTORY_FIELDS, write_atomic
+from tsopt.studies.tracking.records import HISTORY_FIELDS, write_atomic
 
 CHECKPOINT = "checkpoint.json"
 LEGACY_CHECKPOINT = "checkpoint.pkl"

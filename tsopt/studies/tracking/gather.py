@@ -22,7 +22,7 @@ from pathlib import Path
 
 import yaml
 
-from tsopt.tracking import write_atomic
+from tsopt.studies.tracking.records import write_atomic
 
 MARKERS = ("results.json", "failed.json", "provenance.json", ".hydra/config.yaml")
 FIELDS = ("run_dir", "status", "overrides", "experiment", "concept", "optimizer", "psi", "psi_tight",
