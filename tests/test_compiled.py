@@ -1,6 +1,6 @@
-"""The compiled backend (issue 9): the traced right-hand side equals the model's, the compiled
-DOP853 equals scipy's DOP853 to rounding, each batch member equals its solo solve, and failing
-members end with their own reason, never a hang (issue 10's budgets)."""
+"""The compiled backend: the traced right-hand side equals the model's, the compiled DOP853 equals
+scipy's DOP853 to rounding, each batch member equals its solo solve, failing members end with their
+own reason, never a hang, and the generated forward-mode code equals the complex step."""
 
 from __future__ import annotations
 
@@ -13,10 +13,14 @@ import pytest
 import torch
 
 from tsopt.criteria import SquaredStateIntegral
+from tsopt.dynamics.base import AbstractSystem
 from tsopt.integrate import Solver, simulate
-from tsopt.integrate.backends import choose_backend
-from tsopt.integrate.backends.numba.kernels import kernels
+from tsopt.integrate.backends import traced
+from tsopt.integrate.backends.numba import kernels
+from tsopt.integrate.backends.numba.dop853 import direction_groups
+from tsopt.integrate.ode import COMPLEX_STEP, tangent_rows
 from tsopt.integrate.trace import TraceError, trace
+from tsopt.params import make_parameter
 from tsopt.systems.pendulum import ElasticPendulum
 from tsopt.systems.tmd import TunedMassDamper
 
@@ -70,11 +74,12 @@ def test_a_python_branch_on_the_state_is_refused():
     THETA.bind(system)
     with pytest.raises(TraceError, match="branches in Python"):
         trace(system, THETA, system.prepare(system.values()))
-    # auto falls back to scipy, an explicit numba says why
-    assert choose_backend(Solver(), system, THETA, system.prepare(system.values()))[0] == "scipy"
+    # auto falls back to scipy and says why in the path, an explicit numba refuses
     with pytest.raises(ValueError, match="solver.backend='numba'.*cannot be compiled"):
         simulate(system, THETA, solver=NUMBA)
-    assert math.isfinite(simulate(system, THETA).psi.item())
+    tr = simulate(system, THETA)
+    assert math.isfinite(tr.psi.item())
+    assert tr.path.backend == "scipy" and "branches in Python" in tr.path.note
 
 
 @pytest.mark.parametrize("sensitivity", [None, "forward"])
@@ -193,9 +198,8 @@ def test_wall_time_budget_bounds_the_adjoint_backward_pass():
     """The adjoint's backward pass re-integrates the system: through value_and_grad (what the
     optimizers call) it runs under solver.max_wall_s of its own, and a spent one is a failed
     evaluation with its reason, not a run that goes on; with room the gradient is unchanged."""
-    from tsopt.integrate import backends
-    from tsopt.params import DesignSpace
     from tsopt.optim.gradients import value_and_grad
+    from tsopt.params import DesignSpace
 
     slow = _SlowBackward(t_end=2.0)
     space = DesignSpace.for_concept(slow, "controller")
@@ -208,7 +212,6 @@ def test_wall_time_budget_bounds_the_adjoint_backward_pass():
     # the forward pass (1208 fast evaluations, 0.5-1 s) + 2.5 s + one slowed evaluation; the whole
     # backward pass would take ~90 s
     assert wall < 10.0, wall
-    assert backends._WALL.backward == 0.0  # the backward deadline does not outlive its pass
     fast = ElasticPendulum(t_end=2.0)
     ok = value_and_grad(fast, THETA, space, np.array([0.5]), dataclasses.replace(budget, max_wall_s=60.0), "adjoint")
     ref = value_and_grad(fast, THETA, space, np.array([0.5]), dataclasses.replace(budget, max_wall_s=None), "adjoint")
@@ -219,9 +222,8 @@ def test_tuned_mass_damper_compiles_and_agrees():
     system = TunedMassDamper()
     crit = SquaredStateIntegral("x1")
     params = {"k_a": torch.tensor([0.03, 0.05], **F64), "c_a": torch.tensor([0.01, 0.02], **F64)}
-    crit.bind(system)
-    assert choose_backend(Solver(), system, crit, system.prepare(system.values(params)))[0] == "numba"
     a = simulate(system, crit, params, solver=NUMBA, sensitivity="forward", wrt=["k_a", "c_a"])
+    assert a.path.backend == "numba" and a.path.kernel == "dop853" and a.path.tangents == "jvp"
     for i in range(2):
         b = simulate(system, crit, {k: v[i] for k, v in params.items()}, solver=SCIPY, sensitivity="forward",
                      wrt=["k_a", "c_a"])
@@ -229,21 +231,47 @@ def test_tuned_mass_damper_compiles_and_agrees():
         torch.testing.assert_close(a.dpsi["c_a"][i], b.dpsi["c_a"][0], rtol=1e-9, atol=0)
 
 
-def test_kernels_are_compiled_once_per_model(pendulum):
-    THETA.bind(pendulum)
-    p = pendulum.prepare(pendulum.values())
-    assert kernels(trace(pendulum, THETA, p), False) is kernels(trace(pendulum, THETA, p), False)
-    other = ElasticPendulum(t_end=20.0, g=9.0)  # a model constant is compiled into the code
-    assert trace(other, THETA, other.prepare(other.values())).source != trace(pendulum, THETA, p).source
+def test_a_new_constant_reuses_the_compiled_kernel(pendulum):
+    """Constants are run-time inputs of the kernels: another value of any of them (a new model,
+    or one value per batch member) loads no new kernel module; another structure (criterion) does.
+    Counted, not timed."""
+    simulate(pendulum, THETA, sensitivity="forward", wrt=["c"])  # the kernels of this structure, loaded
+    before = set(kernels.loaded())
+    other = ElasticPendulum(t_end=20.0, g=9.0, m=1.2, theta0_deg=25.0, r_eq=1.4, W_ini=9.0, r_min=0.05)
+    a = simulate(other, THETA)
+    b = simulate(other, THETA, sensitivity="forward", wrt=["c"])
+    assert set(kernels.loaded()) == before and a.path.backend == b.path.backend == "numba"
+    assert a.psi.item() != simulate(pendulum, THETA).psi.item()  # the new values took effect
+    simulate(pendulum, SquaredStateIntegral("r"))
+    assert len(set(kernels.loaded()) - before) == 1  # a new criterion is a new structure
+
+
+def test_a_batch_whose_members_differ_in_a_constant_equals_their_solo_models():
+    """Constants given per member: each member bit for bit the solo solve of a model built with
+    that constant (values and forward sensitivities)."""
+    g = torch.tensor([9.81, 9.0, 9.5], **F64)
+    theta0 = torch.tensor([30.0, 20.0, 25.0], **F64)
+    base = ElasticPendulum(t_end=10.0)
+    tr = simulate(base, THETA, {"g": g, "theta0_deg": theta0, "c": torch.tensor(25.0, **F64)}, sensitivity="forward",
+                  wrt=["c", "k"])
+    for i in range(3):
+        solo_model = ElasticPendulum(t_end=10.0, g=float(g[i]), theta0_deg=float(theta0[i]), c=25.0)
+        solo = simulate(solo_model, THETA, sensitivity="forward", wrt=["c", "k"])
+        assert tr.psi[i].item() == solo.psi.item()
+        assert tr.dpsi["c"][i].item() == solo.dpsi["c"].item() and tr.dpsi["k"][i].item() == solo.dpsi["k"].item()
+        assert torch.equal(tr.x[-1, i], solo.x[-1, 0])
+
+
+def test_an_unknown_override_names_the_parameters_and_constants(pendulum):
+    with pytest.raises(KeyError, match=r"constants: \['W_ini', 'g', 'm', 'r_eq', 'r_min', 'theta0_deg'\]"):
+        simulate(pendulum, THETA, {"gg": torch.tensor(1.0, **F64)})
 
 
 def test_an_unwritable_kernel_cache_falls_back_to_a_temporary_one(tmp_path):
-    from tsopt.integrate.backends.numba.kernels import _writable
-
     blocker = tmp_path / "a-file"
     blocker.write_text("")
-    assert _writable(tmp_path / "cache") == tmp_path / "cache"
-    fallback = _writable(blocker / "cache")  # cannot be created below a file
+    assert kernels.usable_directory(tmp_path / "cache") == tmp_path / "cache"
+    fallback = kernels.usable_directory(blocker / "cache")  # cannot be created below a file
     assert fallback != blocker / "cache" and fallback.is_dir()
 
 
@@ -284,18 +312,46 @@ _OPS = {
 }
 
 
-def _traced_expression(expr):
-    """ext and jvp (plain Python) of outputs [e, x y, e a + y]: two rates and one integrand."""
-    from tsopt.integrate.trace import _ext_source, _Graph, _jvp_source, _leaves
+class _Expression(AbstractSystem):
+    """``[x, y]' = [e, x y]`` with the criterion integrand ``e a + y``, ``e`` one expression of the
+    state, the design parameters ``a``, ``b`` and ``t``: the traced code of one op at a time
+    (traced only: the state is a ``(1, 2)`` and each parameter a ``(1,)`` array of trace nodes)."""
 
-    g = _Graph()
-    t = g.node("leaf", "t", 0)
-    x, y = _leaves(g, "s", 2)
-    a, b = _leaves(g, "p", 2)
-    e = expr(x, y, a, b, t)
-    outs = [e, x * y, e * a + y]
+    state_names = ("x", "y")
+    t_end = 1.0
+
+    def __init__(self, expr):
+        super().__init__()
+        self.expr = expr
+        self.a = make_parameter(0.4, dict(value=0.4, lower=-2.0, upper=2.0), name="a")
+        self.b = make_parameter(-0.9, dict(value=-0.9, lower=-2.0, upper=2.0), name="b")
+
+    def initial_state(self, p):
+        return torch.tensor([[0.7, 1.3]], **F64)
+
+    def e(self, t, x, p):
+        return self.expr(x[0, 0], x[0, 1], p["a"][0], p["b"][0], t)
+
+    def rhs(self, t, x, p):
+        return np.array([[self.e(t, x, p), x[0, 0] * x[0, 1]]], dtype=object)
+
+
+class _ExpressionCriterion(SquaredStateIntegral):
+    def bind(self, system):
+        self.system = system
+
+    def integrand(self, t, x, xdot, p):
+        return np.array([[self.system.e(t, x, p) * p["a"][0] + x[0, 1]]], dtype=object)
+
+
+def _traced_expression(expr):
+    """ext and jvp (plain Python) of the traced :class:`_Expression`."""
+    system = _Expression(expr)
+    crit = _ExpressionCriterion()
+    crit.bind(system)
+    tm = trace(system, crit, system.prepare(system.values()))
     ns = {"np": np}
-    exec(_ext_source(g, outs) + "\n\n" + _jvp_source(g, outs, 2, 1), ns)
+    exec(tm.source + "\n\n" + tm.jvp_source, ns)
     return ns["ext"], ns["jvp"]
 
 
@@ -303,8 +359,7 @@ def _traced_expression(expr):
 def test_jvp_rule_of_each_op_equals_the_complex_step(op):
     """The generated tangents of every op equal Im ext(x + i eps S, p + i eps dp) / eps, in the
     kernel's layout [x', q', S' per direction, S_q' per direction], three directions."""
-    from tsopt.integrate.sensitivities.forward import COMPLEX_STEP as EPS
-
+    EPS = COMPLEX_STEP
     ext, jvp = _traced_expression(_OPS[op])
     rng = np.random.default_rng(0)
     n, nf, h = 2, 1, 3
@@ -323,23 +378,23 @@ def test_jvp_rule_of_each_op_equals_the_complex_step(op):
     np.testing.assert_allclose(out, ref, rtol=1e-13, atol=1e-15)
 
 
-def test_an_op_without_a_derivative_rule_keeps_the_complex_step(pendulum, monkeypatch):
-    from tsopt.integrate import compiled
-    from tsopt.integrate.trace import TracedModel, _Graph, _jvp_source, _leaves
+class _NoRule(ElasticPendulum):
+    """The pendulum times ``-(-1)^k`` = 1 at ``k = 1``: a constant base <= 0 has no real logarithm,
+    so this power has no derivative rule and the generated forward-mode code does not exist (the
+    complex step of the factor is 0 there, so the gradients are the pendulum's)."""
 
-    g = _Graph()
-    x, y = _leaves(g, "s", 2)
-    assert _jvp_source(g, [g.node("erf", x), y], 2, 0) is None
-    traced = TracedModel("", [], 2, 0, jvp=lambda: None)
-    assert compiled._mode(traced, True) == "complex"
-    THETA.bind(pendulum)
-    pendulum_trace = trace(pendulum, THETA, pendulum.prepare(pendulum.values()))
-    assert compiled._mode(pendulum_trace, True) == "symbolic"
-    monkeypatch.setattr(compiled, "TANGENTS", "complex")
-    assert compiled._mode(pendulum_trace, True) == "complex"
-    monkeypatch.setattr(compiled, "TANGENTS", "dual")
-    with pytest.raises(ValueError, match="TANGENTS='dual'"):
-        compiled._mode(pendulum_trace, True)
+    def rhs(self, t, x, p):
+        return super().rhs(t, x, p) * (-((-1.0) ** p["k"]))[..., None]
+
+
+def test_an_op_without_a_derivative_rule_keeps_the_complex_step():
+    system = _NoRule(t_end=5.0)
+    tr = simulate(system, THETA, sensitivity="forward", wrt=["c", "k"])
+    assert tr.path.backend == "numba" and tr.path.tangents == "complex" and "no derivative rule" in tr.path.note
+    ref = simulate(ElasticPendulum(t_end=5.0), THETA, sensitivity="forward", wrt=["c", "k"])
+    torch.testing.assert_close(tr.dpsi["c"], ref.dpsi["c"], rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="derivative rule"):
+        simulate(system, THETA, sensitivity="forward", wrt=["c"], solver=STIFF[0])
 
 
 def _tss():
@@ -362,21 +417,20 @@ _SYSTEMS = {
 
 
 @pytest.mark.parametrize("name", list(_SYSTEMS))
-def test_symbolic_forward_sensitivities_equal_the_complex_step(name, monkeypatch):
+def test_symbolic_forward_sensitivities_equal_the_complex_step(name):
     """The generated jvp kernel (the default) and the complex-step kernel are exact derivatives
     of the same scheme: psi and dpsi agree to rounding, which the adaptive steps (the tangents
     are in the error norm) carry to ~1e-13 in psi, 3e-12 in dpsi; the complex path alone moves
     as much when the order of ``wrt`` changes (tether: 6e-13 / 2e-12). And the right-hand
     sides themselves: the same values (bit for bit where no complex arctan is involved: numba's
     complex arctan rounds its real part differently), tangents to rounding."""
-    from tsopt.integrate import compiled
-
     system, crit, params, wrt = _SYSTEMS[name]()
     res = {}
     for mode in ("complex", "symbolic"):
-        monkeypatch.setattr(compiled, "TANGENTS", mode)
-        res[mode] = simulate(system, crit, params, solver=NUMBA, sensitivity="forward", wrt=wrt)
+        res[mode] = simulate(system, crit, params, solver=Solver(backend="numba", tangents=mode), sensitivity="forward",
+                             wrt=wrt)
     a, b = res["complex"], res["symbolic"]
+    assert (a.path.tangents, b.path.tangents) == ("complex", "jvp")
     assert not a.failed.any() and not b.failed.any()
     torch.testing.assert_close(b.psi, a.psi, rtol=1e-12, atol=0)
     for k in wrt:
@@ -384,19 +438,24 @@ def test_symbolic_forward_sensitivities_equal_the_complex_step(name, monkeypatch
         torch.testing.assert_close(b.dx[k][-1], a.dx[k][-1], rtol=1e-9, atol=1e-9 * float(a.dx[k][-1].abs().max()))
 
     # the right-hand sides at states around the end of the solve, random tangents
-    p = system.prepare(system.values(params))
-    _, traced = choose_backend(NUMBA, system, crit, p)
-    fwd, jvp = compiled._load(traced, "complex")[0].fwd, compiled._load(traced, "symbolic")[0].jvp
-    n, nf, h = traced.n, traced.nf, len(wrt)
+    crit.bind(system)
+    values = system.values(params)
+    p = system.prepare(values)
+    tm = traced(system, crit, values, p)
+    fwd, jvp = kernels.load(tm, "complex").fwd, kernels.load(tm, "symbolic").jvp
+    n, nf, h = tm.n, tm.nf, len(wrt)
     m = (n + nf) * (1 + h)
-    P0 = traced.pack(p, a.batch).detach().numpy()[0]
+    P0 = tm.pack(p, a.batch).detach().numpy()[0]
     rng = np.random.default_rng(1)
     for _ in range(20):
         P = (P0 * (1 + 1e-3 * rng.normal(size=P0.size)))[None, :] + 1j * 1e-20 * rng.normal(size=(h, P0.size))
         s = np.concatenate([a.x[-1, 0].numpy() * (1 + 1e-3 * rng.normal(size=n)), rng.normal(size=m - n)])
         ref, out = np.empty(m), np.empty(m)
         fwd(0.5, s, P, ref)
-        jvp(0.5, s, compiled.tangent_rows(P[None])[0], out)
+        live = np.array([k not in tm.constants for k in tm.keys])  # the constants carry no tangent
+        jvp(0.5, s, tangent_rows(P[None])[0] * np.concatenate([[np.ones(len(live))], np.tile(live, (h, 1))]), out)
+        Pc = P.real[:1] + 1j * (P.imag * live)
+        fwd(0.5, s, Pc, ref)
         if name != "tss":  # the tether's phase is an arctan
             assert (out[: n + nf] == ref[: n + nf]).all()
         # (atol: the complex path's real parts carry -eps^2 Im a Im b, ~1e-40, where a value is 0)
@@ -404,45 +463,49 @@ def test_symbolic_forward_sensitivities_equal_the_complex_step(name, monkeypatch
         np.testing.assert_allclose(out[n + nf :], ref[n + nf :], rtol=1e-10, atol=1e-12 * np.abs(ref[n + nf :]).max())
 
 
-def test_forward_sensitivities_run_the_generated_jvp_by_default(pendulum):
-    from tsopt.integrate import compiled
-
-    assert compiled.TANGENTS == "symbolic"
-    THETA.bind(pendulum)
-    _, traced = choose_backend(NUMBA, pendulum, THETA, pendulum.prepare(pendulum.values()))
-    assert compiled._mode(traced, True) == "symbolic"
-    assert "tangents=symbolic" in compiled._module_source(traced, "symbolic").splitlines()[0]
-    assert compiled._module_source(traced, "values").splitlines()[0].endswith("forward=False")
+def test_the_path_says_which_tangents_ran(pendulum):
+    """jvp by default; dual for members of one direction each (directions split over idle threads);
+    the complex step on request."""
+    fwd = dict(sensitivity="forward", wrt=["c", "k"])
+    assert simulate(pendulum, THETA, **fwd).path.tangents == "jvp"
+    split = simulate(pendulum, THETA, solver=Solver(control_tangents=False, threads=2), **fwd).path
+    assert split.tangents == "dual" and "2 directions in 2 groups" in split.note
+    assert simulate(pendulum, THETA, solver=Solver(tangents="complex"), **fwd).path.tangents == "complex"
+    assert simulate(pendulum, THETA).path.to_dict() == {
+        "backend": "numba", "kernel": "dop853", "method": "DOP853", "gradient": "none", "tangents": "", "rtol": 1e-10,
+        "atol": 1e-12, "note": ""}
+    with pytest.raises(ValueError, match="solver.tangents='dual' is unknown"):
+        Solver(tangents="dual")
 
 
 @pytest.mark.parametrize("groups", [2, 3])
-def test_directions_in_groups_equal_one_solve_bit_for_bit(pendulum, monkeypatch, groups):
+def test_directions_in_groups_equal_one_solve_bit_for_bit(pendulum, groups):
     """The error norm controls the values only, so the tangent directions can be split over
     threads (a last group padded with a zero direction): the same values and tangents, bit for
     bit, failing members included."""
-    from tsopt.integrate import compiled
-
-    design = {"c": torch.tensor([20.0, float("nan")], **F64), "d": torch.tensor([1.0, 1.0], **F64)}
+    design = {"c": torch.tensor([20.0], **F64)}
     wrt = ["c", "d", "k"]
-    solver = Solver(backend="numba", control_tangents=False)
-    one = simulate(pendulum, THETA, design, solver=solver, sensitivity="forward", wrt=wrt)
-    monkeypatch.setattr(compiled, "direction_groups", lambda B, h, threads=None: groups)
-    split = simulate(pendulum, THETA, design, solver=solver, sensitivity="forward", wrt=wrt)
+    one = simulate(pendulum, THETA, design, solver=Solver(control_tangents=False, split_directions=False),
+                   sensitivity="forward", wrt=wrt)
+    split = simulate(pendulum, THETA, design, solver=Solver(control_tangents=False, threads=groups),
+                     sensitivity="forward", wrt=wrt)
+    assert f"3 directions in {groups} groups" in split.path.note
     assert torch.equal(split.x[:, 0], one.x[:, 0]) and split.psi[0].item() == one.psi[0].item()
     for k in wrt:
         assert split.dpsi[k][0].item() == one.dpsi[k][0].item()
         assert torch.equal(split.dx[k][:, 0], one.dx[k][:, 0])
-    assert split.reasons == one.reasons and split.failed.tolist() == [False, True]
+    bad = simulate(pendulum, THETA, {"c": torch.tensor([float("nan")], **F64)},
+                   solver=Solver(control_tangents=False, threads=groups), sensitivity="forward", wrt=wrt)
+    assert bad.failed.tolist() == [True] and "non-finite" in bad.reasons[0]
 
 
 def test_direction_groups_fill_idle_threads_only():
-    from tsopt.integrate.backends.numba.kernels import direction_groups
-
     assert direction_groups(1, 2, threads=2) == 2  # one L-BFGS-B design on 2 cores
     assert direction_groups(1, 5, threads=2) == 2
     assert direction_groups(1, 5, threads=8) == 5
     assert direction_groups(2, 3, threads=2) == 1  # the batch fills the threads
     assert direction_groups(1, 1, threads=4) == 1
+    assert direction_groups(1, 5, threads=8, split=False) == 1
 
 
 STIFF = [Solver(backend="numba", method=m, rtol=1e-8, atol=1e-10) for m in ("Radau", "BDF")]
@@ -479,7 +542,6 @@ def test_the_implicit_path_jacobian_is_exact_and_sparse():
     model, tss_scaling.py: the chain's band, the two rigid bodies being dense blocks); the
     criterion's dense rows F_x are left zero (with them every position column would conflict:
     29 colors at n = 3, 77 at n = 20)."""
-    from tsopt.integrate.backends import _trace_cached
     from tsopt.integrate.backends.numba.implicit import model
     from tsopt.systems.tss import TetheredSatelliteSystem
     from tsopt.systems.tss.criteria import TSSEnergyCriterion
@@ -488,30 +550,31 @@ def test_the_implicit_path_jacobian_is_exact_and_sparse():
     crit = TSSEnergyCriterion()
     crit.bind(system)
     with torch.no_grad():
-        p = system.prepare(system.values())
-        traced = _trace_cached(system, crit, p)
-        prow = traced.pack(p, 1)[0].numpy()
-        y0 = torch.cat([system.initial_state(p).reshape(-1), torch.zeros(traced.nf, **F64)]).numpy()
-    m = model(traced)
+        values = system.values()
+        p = system.prepare(values)
+        tm = traced(system, crit, values, p)
+        prow = tm.pack(p, 1)[0].numpy()
+        y0 = torch.cat([system.initial_state(p).reshape(-1), torch.zeros(tm.nf, **F64)]).numpy()
+    m = model(tm)
     m.prepare(0.0, y0, prow)
     y = y0 * 1.01
     dense = m.dense_jacobian(1.0, y, prow)
     J = m.jacobian(1.0, y, prow).toarray()
-    n = traced.n
+    n = tm.n
     np.testing.assert_array_equal(J[:n], dense[:n])
     assert not J[n:].any() and dense[n:, :n].any()  # F_x exists, and is left out
-    assert m.directions.shape[0] == 24 and len(m.rows) < 0.5 * traced.n**2  # colored, sparse
+    assert m.directions.shape[0] == 24 and len(m.rows) < 0.5 * tm.n**2  # colored, sparse
     # against central differences of the compiled rhs itself
     eps = 1e-6
     fd = np.empty_like(dense)
-    for j in range(traced.n):
+    for j in range(tm.n):
         e = np.zeros_like(y)
         e[j] = eps * max(1.0, abs(y[j]))
         a, b = np.empty_like(y), np.empty_like(y)
         m.module.ext(1.0, y + e, prow, a)
         m.module.ext(1.0, y - e, prow, b)
         fd[:, j] = (a - b) / (2 * e[j])
-    fd[:, traced.n:] = 0.0
+    fd[:, tm.n:] = 0.0
     np.testing.assert_allclose(dense, fd, rtol=1e-5, atol=1e-6 * np.abs(dense).max())
 
 
@@ -527,8 +590,6 @@ def test_one_pass_tangents_equal_jvp_bit_for_bit(name):
     """``dual`` (one direction, each tangent right after its value) is ``jvp``'s statements in
     another order: the same values and tangents to the last bit (the kernel modules' own
     functions, from the disk cache the solves use)."""
-    from tsopt.integrate import compiled
-    from tsopt.integrate.backends import _trace_cached
     from tsopt.systems.tss import TetheredSatelliteSystem
     from tsopt.systems.tss.criteria import TSSEnergyCriterion
 
@@ -537,12 +598,13 @@ def test_one_pass_tangents_equal_jvp_bit_for_bit(name):
                     "tether": (TetheredSatelliteSystem(n=3, t_end=5.0), TSSEnergyCriterion())}[name]
     crit.bind(system)
     with torch.no_grad():
-        p = system.prepare(system.values())
-        traced = _trace_cached(system, crit, p)
-        x0 = torch.cat([system.initial_state(p).reshape(-1), torch.zeros(traced.nf, **F64)]).numpy()
-        prow = traced.pack(p, 1)[0].numpy()
-    jvp = compiled.functions(traced).jvp
-    dual = compiled._load(traced, "dual")[0].dual
+        values = system.values()
+        p = system.prepare(values)
+        tm = traced(system, crit, values, p)
+        x0 = torch.cat([system.initial_state(p).reshape(-1), torch.zeros(tm.nf, **F64)]).numpy()
+        prow = tm.pack(p, 1)[0].numpy()
+    jvp = kernels.load(tm, "symbolic").jvp
+    dual = kernels.load(tm, "dual").dual
     rng = np.random.default_rng(0)
     for _ in range(3):
         y = np.concatenate([x0 * (1 + 1e-2 * rng.standard_normal(x0.shape)), rng.standard_normal(x0.shape)])

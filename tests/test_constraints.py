@@ -15,8 +15,8 @@ import torch
 from hydra_config import compose_config
 
 import tsopt
-from tsopt.optim.constraints import Constraint, ConstraintSet
 from tsopt.dynamics.base import AbstractSystem, namespace, stack_last
+from tsopt.optim.constraints import Constraint, ConstraintSet
 from tsopt.params import make_parameter
 
 

@@ -253,7 +253,7 @@ def test_invalid_final_conditions_raise():
 
 def test_a_max_type_scalarization_keeps_its_smooth_surrogate_under_a_final_condition():
     """Gradient optimizers get the KS surrogate of a min-max criterion at the same event."""
-    from tsopt.integrate.events import UntilEvent
+    from tsopt.criteria import UntilEvent
 
     crit = tsopt.MinMax([tsopt.SquaredStateIntegral("theta"), tsopt.SquaredStateIntegral("theta_dot")])
     wrapped = UntilEvent(crit, tsopt.ZeroCrossing(state="theta", count=2))

@@ -18,8 +18,8 @@ from hydra import compose, initialize_config_module
 
 import tsopt
 from tsopt.config import register_configs
-from tsopt.studies.tracking.gather import gather, write_gathered
 from tsopt.studies.run import run
+from tsopt.studies.tracking.gather import gather, write_gathered
 
 TINY = ["system.model.t_end=4", "progress=false", "figures=false"]
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,8 +10,8 @@ from pathlib import Path
 from hydra import compose, initialize_config_module
 
 from tsopt.config import register_configs
-from tsopt.studies.tracking.gather import gather, main
 from tsopt.studies.run import run
+from tsopt.studies.tracking.gather import gather, main
 
 GOOD = {"experiment": "single", "status": "completed", "runs": [
     {"concept": "global", "optimizer": "lbfgsb", "psi": 0.6, "psi_initial": 2.0, "n_simulations": 5,

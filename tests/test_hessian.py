@@ -18,11 +18,11 @@ from hydra_config import compose_config
 
 import tsopt
 from tsopt.criteria import SquaredStateIntegral
-from tsopt.optim.hessian import METHODS, hessian, hessian_vector_product, resolve
 from tsopt.integrate import Solver
 from tsopt.optim import LBFGSB, DesignProblem, TrustNewton, get_optimizer
-from tsopt.params import DesignSpace
 from tsopt.optim.gradients import value_and_grad
+from tsopt.optim.hessian import METHODS, hessian, hessian_vector_product, resolve
+from tsopt.params import DesignSpace
 from tsopt.systems.pendulum import ElasticPendulum
 from tsopt.systems.tmd import TunedMassDamper
 

@@ -26,7 +26,6 @@ from hydra_config import compose_config
 
 import tsopt
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.integrate.backends import choose_backend
 from tsopt.params import make_parameter
 
 A, B, C1, C2, T = 0.2, 0.8, 0.1, 0.05, 2.0
@@ -78,8 +77,8 @@ def values(criterion, ps) -> np.ndarray:
 
 
 def test_the_toy_runs_on_scipy_under_auto():
-    p = SYSTEM.prepare(SYSTEM.values())
-    assert choose_backend(tsopt.Solver(), SYSTEM, tsopt.WeightedSum([psi(1), psi(2)]), p)[0] == "scipy"
+    path = tsopt.simulate(SYSTEM, tsopt.WeightedSum([psi(1), psi(2)])).path
+    assert path.backend == "scipy" and "does not trace" in path.note
 
 
 def test_the_criteria_vector_comes_from_one_solve():

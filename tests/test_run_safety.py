@@ -24,8 +24,8 @@ from hydra import compose, initialize_config_module
 import tsopt
 from tsopt.config import register_configs
 from tsopt.optim import optimizers
-from tsopt.studies.rundir import RunDirError
 from tsopt.studies.run import run
+from tsopt.studies.rundir import RunDirError
 
 TINY = ["system.model.t_end=4", "progress=false", "figures=false"]
 LBFGS = ["concept=global", "optimizer=lbfgsb", "optimizer.maxiter=2", *TINY]
@@ -268,14 +268,12 @@ def test_an_unreachable_tracking_server_costs_seconds_not_the_run(tmp_path, capl
 
 
 _JOB = """
-import importlib.util, sys, time
+import sys, time
 import mlflow.tracking  # imported before the start signal, as a job would have by then
-spec = importlib.util.spec_from_file_location("tracking", sys.argv[3])  # without torch: a faster test
-tracking = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(tracking)
+from tsopt.studies.tracking.mlflow import MLflowTracker
 uri, start = sys.argv[1], float(sys.argv[2])
 time.sleep(max(0.0, start - time.time()))
-t = tracking.MLflowTracker(uri=uri, experiment="sweep")
+t = MLflowTracker(uri=uri, experiment="sweep")
 t.start_study("job", {"a": 1}, ".")
 t.end_study(".", "FINISHED")
 """
@@ -284,8 +282,8 @@ t.end_study(".", "FINISHED")
 def test_parallel_jobs_on_a_fresh_store_all_track(tmp_path):
     _mlflow()
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
-    start = str(time.time() + 4)  # after the imports: both jobs create the schema at the same moment
-    jobs = [subprocess.Popen([sys.executable, "-c", _JOB, uri, start, tsopt.studies.tracking.records.__file__], cwd=tmp_path,
+    start = str(time.time() + 10)  # after the imports: both jobs create the schema at the same moment
+    jobs = [subprocess.Popen([sys.executable, "-c", _JOB, uri, start], cwd=tmp_path,
                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
     errors = [job.communicate(timeout=120)[1] for job in jobs]
     assert [job.returncode for job in jobs] == [0, 0], "\n".join(e[-800:] for e in errors)
@@ -311,7 +309,7 @@ def test_a_locked_store_is_waited_for(tmp_path):
     _mlflow()
     from mlflow.tracking import MlflowClient
 
-    from tsopt.studies.tracking.records import MLflowTracker
+    from tsopt.studies.tracking.mlflow import MLflowTracker
 
     db = tmp_path / "mlflow.db"
     uri = f"sqlite:///{db}"
@@ -332,7 +330,7 @@ def test_a_locked_store_is_waited_for(tmp_path):
 
 
 def test_locked_store_calls_are_retried_with_backoff():
-    from tsopt.studies.tracking.records import _Retrying
+    from tsopt.studies.tracking.mlflow import _Retrying
 
     class Flaky:
         calls = 0

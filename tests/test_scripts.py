@@ -171,8 +171,8 @@ def test_tss_scaling_tiny(tmp_path, capsys):
     dop = row["DOP853"]
     assert row["n"] == 3 and dop["nfev"] > 0
     # no explicit step can pass DOP853's stability boundary on the negative real axis, where
-    # |R(z)| = 1 for scipy's tableau
-    from scipy.integrate._ivp import dop853_coefficients as tableau
+    # |R(z)| = 1 for DOP853's tableau (tsopt's copy of scipy's, tested equal to it)
+    from tsopt.integrate.backends.numba import tableau
 
     def stability(z):
         A, b = tableau.A[:12, :12], tableau.B

@@ -1,4 +1,4 @@
-"""tsopt.integrate.simulate: batching, backends, output shapes, validation and failed designs."""
+"""tsopt.integrate.simulation: batching, backends, output shapes, validation and failed designs."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from scipy.integrate import simpson
 
 from tsopt.criteria import SquaredStateIntegral, WeightedSum
 from tsopt.integrate import Solver, simulate
-from tsopt.params import DesignSpace
 from tsopt.optim.gradients import full_params
+from tsopt.params import DesignSpace
 from tsopt.systems.pendulum import ElasticPendulum
 
 TIGHT = Solver(rtol=1e-10, atol=1e-12)

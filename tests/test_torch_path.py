@@ -17,8 +17,8 @@ import torch
 
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.integrate import Solver, simulate
-from tsopt.params import DesignSpace
 from tsopt.optim.gradients import value_and_grad
+from tsopt.params import DesignSpace
 from tsopt.systems.pendulum import ElasticPendulum
 
 CRITERION = SquaredStateIntegral("theta")
@@ -102,13 +102,16 @@ def test_compiled_failure_is_a_value(pendulum):
     assert all("max_num_steps exceeded" in r for r in tr.reasons)
 
 
-def test_adjoint_with_compile_stays_on_torchdiffeq():
-    # the continuous adjoint is torchdiffeq's odeint_adjoint whatever compile says (nothing compiles)
+@pytest.mark.parametrize("sensitivity", ["adjoint", "forward"])
+def test_compile_with_a_method_it_cannot_compile_is_refused_not_replaced(sensitivity):
+    """The compiled steps serve values and backprop; the adjoint and forward tangents would run on
+    eager torchdiffeq: refused with one line naming the setting, nothing silently replaced."""
     system = ElasticPendulum(t_end=1.0)
     space = DesignSpace.for_concept(system, "global")
-    ref = value_and_grad(system, CRITERION, space, U[0], REFERENCE, "forward")
-    ev = value_and_grad(system, CRITERION, space, U[0], COMPILED, "adjoint")
-    assert rel_err(ev.grad[0], ref.grad[0]) < 1e-6
+    with pytest.raises(ValueError, match=f"solver.compile=true .*{sensitivity}.* set solver.compile=false"):
+        value_and_grad(system, CRITERION, space, U[0], COMPILED, sensitivity)
+    tr = simulate(system, CRITERION, solver=COMPILED, sensitivity="backprop")
+    assert tr.path.kernel == "compiled_step" and tr.path.gradient == "backprop"
 
 
 @pytest.mark.parametrize("kwargs", [

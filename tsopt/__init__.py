@@ -22,9 +22,7 @@ from tsopt.criteria import (
     multi_criteria,
 )
 from tsopt.dynamics import AbstractStandardFormSystem, AbstractSystem
-from tsopt.studies.tracking.gather import gather, write_gathered
 from tsopt.integrate import SolvePath, Solver, Trajectory, simulate
-from tsopt.studies.logs import show_progress
 from tsopt.optim import (
     CMAES,
     LBFGSB,
@@ -44,6 +42,8 @@ from tsopt.optim.gradients import value_and_grad
 from tsopt.optim.hessian import hessian_vector_product
 from tsopt.optim.multicriteria import BoundedProblem, Lexicographic, criteria_at, epsilon_constraint
 from tsopt.params import CONCEPTS, BoundedParameter, DesignSpace
+from tsopt.studies.logs import show_progress
+from tsopt.studies.tracking.gather import gather, write_gathered
 from tsopt.systems import ElasticPendulum, TetheredSatelliteSystem, TSSEnergyCriterion, TunedMassDamper, get_system
 
 __version__ = "0.1.0"

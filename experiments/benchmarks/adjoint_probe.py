@@ -20,8 +20,8 @@ import torch
 
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.integrate import Solver, simulate
-from tsopt.params import DesignSpace
 from tsopt.optim.gradients import value_and_grad
+from tsopt.params import DesignSpace
 from tsopt.systems.pendulum import ElasticPendulum
 
 

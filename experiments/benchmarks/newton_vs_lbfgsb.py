@@ -30,7 +30,6 @@ a ratio to a denominator measured in the same round:
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import platform
@@ -42,21 +41,16 @@ import numpy as np
 import torch
 
 from tsopt.criteria import SquaredStateIntegral
-from tsopt.optim.hessian import hessian, hessian_vector_product
 from tsopt.integrate import Solver
 from tsopt.optim import LBFGSB, DesignProblem, TrustNewton
-from tsopt.params import DesignSpace
 from tsopt.optim.gradients import value_and_grad
+from tsopt.optim.hessian import hessian, hessian_vector_product
+from tsopt.params import DesignSpace
+from tsopt.studies.tracking.records import source_digest
 from tsopt.systems.pendulum import ElasticPendulum
 from tsopt.systems.tmd import TunedMassDamper
 
-SOURCES = ("tsopt/hessian.py", "tsopt/optim/optimizers.py", "tsopt/sensitivity.py")
 SAME = 1e-6  # relative psi difference that counts as the same optimum
-
-
-def sha(path: str) -> str:
-    p = Path(__file__).resolve().parents[2] / path
-    return hashlib.sha1(p.read_bytes()).hexdigest()[:10] if p.exists() else "-"
 
 
 def tmd_exact_hessian(system: TunedMassDamper, space: DesignSpace, u: np.ndarray) -> np.ndarray:
@@ -273,7 +267,7 @@ def main(argv=None) -> dict:
     solver = Solver(backend=args.backend)
     print(f"machine: {platform.machine()} {platform.processor() or ''}, {os.cpu_count()} cores; "
           f"load average at start {os.getloadavg()[0]:.2f}")
-    print("sources: " + ", ".join(f"{p} {sha(p)}" for p in SOURCES))
+    print(f"tsopt sources: {source_digest()}")
     t0 = time.perf_counter()
     hvp = hvp_table(args, solver)
     rev = reverse_row(args)

@@ -23,9 +23,6 @@ inf-norm relative) at every design.
 from __future__ import annotations
 
 import argparse
-import hashlib
-import importlib
-import inspect
 import os
 import statistics
 import time
@@ -35,8 +32,9 @@ import torch
 
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.integrate import Solver, simulate
-from tsopt.params import DesignSpace
 from tsopt.optim.gradients import value_and_grad
+from tsopt.params import DesignSpace
+from tsopt.studies.tracking.records import source_digest
 from tsopt.systems.pendulum import ElasticPendulum
 
 WRT = ("c", "d", "k")
@@ -87,21 +85,16 @@ def rel(a, b) -> float:
 
 
 
-def provenance(start: dict | None = None) -> tuple[str, dict]:
-    """Load average and hashes of the tsopt sources on disk (the tree is not committed).
+def provenance(start: str | None = None) -> tuple[str, str]:
+    """Load average and the digest of the tsopt sources on disk (the tree may be uncommitted).
 
-    With ``start`` (the hashes printed at the start, i.e. of the sources this run imported),
+    With ``start`` (the digest printed at the start, i.e. of the sources this run imported),
     says whether the files changed on disk during the run.
     """
-    root = os.path.dirname(importlib.import_module("tsopt").__file__)
-    # the file that defines ElasticPendulum (systems/pendulum.py, or wherever the model moved)
-    model = os.path.relpath(inspect.getsourcefile(ElasticPendulum), root)
-    h = {f: hashlib.sha1(open(os.path.join(root, f), "rb").read()).hexdigest()[:10]
-         for f in ("integrate/simulation.py", "integrate/forward.py", "integrate/backends.py", "sensitivity.py", model)}
-    text = f"load average {os.getloadavg()[0]:.2f} (2 cores); tsopt sources sha1 {h}"
+    h = source_digest()
+    text = f"load average {os.getloadavg()[0]:.2f} (2 cores); tsopt sources {h}"
     if start is not None:
-        changed = [f for f in h if h[f] != start[f]]
-        text += f"; changed on disk during the run (this run used the start versions): {changed}" if changed else "; unchanged"
+        text += "; changed on disk during the run (this run used the start versions)" if h != start else "; unchanged"
     return text, h
 
 

@@ -38,8 +38,8 @@ import torch
 
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.integrate import Solver, simulate
-from tsopt.params import DesignSpace
 from tsopt.optim.gradients import value_and_grad
+from tsopt.params import DesignSpace
 from tsopt.systems.pendulum import ElasticPendulum
 
 DEFAULT = Solver()
@@ -94,10 +94,10 @@ def numba_forward(t, y, g, m, c, d, k, r_eq):
 def reference_start(system, design):
     """tsopt's initial state and its sensitivity (the start depends on c), as the reference's
     initial condition: the references check the integration, not eq. (42)."""
-    p = system.prepare({k: torch.tensor(float(v), dtype=torch.float64) for k, v in design.items()})
-    x0 = system.initial_state(p).detach().numpy().reshape(-1)
+    values = system.values({k: torch.tensor(float(v), dtype=torch.float64) for k, v in design.items()})
+    x0 = system.initial_state(system.prepare(values)).detach().numpy().reshape(-1)
     dr0_dc = float(torch.autograd.functional.jacobian(
-        lambda c: system.initial_state(system.prepare({**p, "c": c}))[0, 1], p["c"].detach()))
+        lambda c: system.initial_state(system.prepare({**values, "c": c}))[0, 1], values["c"].detach()))
     return x0, dr0_dc
 
 

@@ -38,8 +38,8 @@ import numpy as np
 import torch
 from scipy.integrate import solve_ivp
 
-from tsopt.integrate import Solver, compiled, simulate
-from tsopt.integrate.backends import Extended, to_numpy
+from tsopt.integrate import Solver, simulate
+from tsopt.integrate.ode import Extended, to_numpy
 from tsopt.systems.tss import TetheredSatelliteSystem
 from tsopt.systems.tss.criteria import TSSEnergyCriterion
 
@@ -85,17 +85,13 @@ def single(a) -> dict:
         w, g = timed(lambda: simulate(s, c, t_eval=[0.0, a.t_end], solver=runs["compiled"], sensitivity="forward",
                                       wrt=["k1", "k2"]))
         times["value+gradient"].append(w)
-        free = Solver("auto", "DOP853", RTOL, ATOL, control_tangents=False)  # the values-only error norm
         for split in (False, True):  # the two directions in one solve, or one thread each
-            compiled.SPLIT_DIRECTIONS = split
-            try:
-                c0 = time.process_time()
-                w, g = timed(lambda: simulate(s, c, t_eval=[0.0, a.t_end], solver=free,
-                                              sensitivity="forward", wrt=["k1", "k2"]))
-                cpu[split].append(time.process_time() - c0)
-                times[f"value+gradient split={split}"].append(w)
-            finally:
-                compiled.SPLIT_DIRECTIONS = True
+            free = Solver("auto", "DOP853", RTOL, ATOL, control_tangents=False, split_directions=split)  # values-only error norm
+            c0 = time.process_time()
+            w, g = timed(lambda free=free: simulate(s, c, t_eval=[0.0, a.t_end], solver=free,
+                                                    sensitivity="forward", wrt=["k1", "k2"]))
+            cpu[split].append(time.process_time() - c0)
+            times[f"value+gradient split={split}"].append(w)
         c0 = time.process_time()
         w, _ = timed(lambda: simulate(s, c, t_eval=[0.0, a.t_end], solver=runs["compiled"]))
         cpu["values"].append(time.process_time() - c0)

@@ -25,10 +25,10 @@ of a markdown table (``--json`` writes the same as JSON):
 The methods, all at rtol 1e-10 / atol 1e-8 (the values-only rows are the time denominators):
 
 - ``forward``: forward sensitivities on the compiled DOP853 (``sensitivity="forward"``), the
-  tangents by the generated forward-mode code (``tsopt.integrate.backends.numba.kernels.TANGENTS``, default);
+  tangents by the generated forward-mode code (``Solver.tangents="symbolic"``, the default);
 - ``forward-free``: the same with ``Solver(control_tangents=False)``: the error norm on the values
   only, the tangents on the values' steps, the two directions on the two cores;
-- ``forward-complex``: the same as ``forward`` with ``compiled.TANGENTS = "complex"`` (the complex step);
+- ``forward-complex``: the same as ``forward`` with ``Solver.tangents="complex"`` (the complex step);
 - ``fd``: the library's central differences, ``value_and_grad(method="fd")`` with its default
   ``fd_step`` (1e-6 in the scaled coordinates: 1.05e-5 in k1, 1e-3 in k2), compiled;
 - ``adjoint``: ``torchdiffeq.odeint_adjoint``, dopri8, on an output grid of spacing
@@ -68,7 +68,7 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import hashlib
+import dataclasses
 import json
 import math
 import multiprocessing
@@ -82,9 +82,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tsopt.integrate import Solver, compiled, simulate
-from tsopt.params import DesignSpace
+from tsopt.integrate import Solver, simulate
 from tsopt.optim.gradients import full_params, value_and_grad
+from tsopt.params import DesignSpace
+from tsopt.studies.tracking.records import source_digest
 from tsopt.systems.tss import TetheredSatelliteSystem, linearize
 from tsopt.systems.tss.criteria import TSSEnergyCriterion
 
@@ -92,6 +93,7 @@ METHODS = ("forward", "forward-free", "forward-complex", "fd", "adjoint", "backp
 NAMES = ("k1", "k2")
 RTOL, ATOL = 1e-10, 1e-8
 COMPILED = Solver("auto", "DOP853", RTOL, ATOL)
+COMPILED_COMPLEX = dataclasses.replace(COMPILED, tangents="complex")
 #: the values-only error norm: the tangents ride on the values' steps, directions over idle threads
 COMPILED_FREE = Solver("auto", "DOP853", RTOL, ATOL, control_tangents=False)
 TIGHT = Solver("auto", "DOP853", 1e-12, 1e-10)
@@ -103,9 +105,6 @@ PRIOR_MB_PER_EVAL_N20, N_STATE_N20 = 0.35, 150
 FD_H0, FD_LEVELS = 1.6e-3, 12
 #: a backward grid interval may amplify a state error by at most this factor (--adjoint-dt)
 ADJOINT_AMPLIFICATION = 10.0
-SOURCES = ("tsopt/integrate/simulation.py", "tsopt/integrate/methods.py", "tsopt/integrate/backends.py",
-           "tsopt/integrate/forward.py", "tsopt/integrate/compiled.py", "tsopt/integrate/trace.py",
-           "tsopt/integrate/_dop853_kernel.py", "tsopt/sensitivity.py", "tsopt/systems/tss/model.py")
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -185,15 +184,12 @@ def measure(kind: str, n: int, t_end: float, repeats: int = 1, adjoint_dt: float
         t0 = time.perf_counter()
         simulate(system, criterion, solver=COMPILED)
         simulate(system, criterion, solver=COMPILED, sensitivity="forward", wrt=list(NAMES))
-        compiled.TANGENTS = "complex"
-        simulate(system, criterion, solver=COMPILED, sensitivity="forward", wrt=list(NAMES))
+        simulate(system, criterion, solver=COMPILED_COMPLEX, sensitivity="forward", wrt=list(NAMES))
         out["time_s"] = time.perf_counter() - t0
         return out
     if kind == "reference":
         return {**out, **_references(system, criterion, space, u, t_end)}
     torch_row = kind in ("values-torch", "adjoint", "backprop")
-    if kind == "forward-complex":
-        compiled.TANGENTS = "complex"  # this child only: the complex step instead of the generated jvp
     counter = None
     if torch_row:
         counter = _Counting(system.rhs)
@@ -207,8 +203,8 @@ def measure(kind: str, n: int, t_end: float, repeats: int = 1, adjoint_dt: float
             tr = simulate(system, criterion, solver=torch_solver())
             return float(tr.psi.detach()[0]), None, tr.nfev
         if kind in ("forward", "forward-free", "forward-complex"):
-            tr = simulate(system, criterion, solver=COMPILED_FREE if kind == "forward-free" else COMPILED,
-                          sensitivity="forward", wrt=list(NAMES))
+            solver = {"forward": COMPILED, "forward-free": COMPILED_FREE, "forward-complex": COMPILED_COMPLEX}[kind]
+            tr = simulate(system, criterion, solver=solver, sensitivity="forward", wrt=list(NAMES))
             return float(tr.psi.detach()[0]), np.array([float(tr.dpsi[k][0]) for k in NAMES]), tr.nfev
         if kind == "fd":
             ev = value_and_grad(system, criterion, space, u, solver=COMPILED, method="fd")
@@ -357,15 +353,6 @@ def load() -> str:
         return "n/a"
 
 
-def sources_digest() -> str:
-    parts = []
-    for rel in SOURCES:
-        path = ROOT / rel
-        digest = hashlib.sha1(path.read_bytes()).hexdigest()[:10] if path.exists() else "missing"
-        parts.append(f"{rel} {digest}")
-    return ", ".join(parts)
-
-
 def row_line(r: dict) -> str:
     def fmt(x, spec):
         return "-" if x is None else format(x, spec)
@@ -413,11 +400,11 @@ def main(argv: list[str] | None = None) -> dict:
     meta = {"n": a.n, "horizons_s": horizons, "methods": a.methods, "rtol": RTOL, "atol": ATOL,
             "tight": [TIGHT.rtol, TIGHT.atol], "torch_method": TORCH_METHOD, "adjoint_dt_s": dt,
             "fastest_decay_rate": lam, "max_memory_gb": mem_limit, "max_torch_s": a.max_torch_s,
-            "load_start": load(), "cores": os.cpu_count(), "sources": sources_digest(),
-            "compiled_tangents": compiled.TANGENTS}
+            "load_start": load(), "cores": os.cpu_count(), "sources": source_digest(),
+            "compiled_tangents": COMPILED.tangents}
     print(f"load average at start {meta['load_start']} ({meta['cores']} cores); n = {a.n}; horizons "
           f"{', '.join(f'{h:g}' for h in horizons)} s; methods {' '.join(a.methods)}; rtol {RTOL:g} / atol {ATOL:g} "
-          f"(yardsticks: rtol {TIGHT.rtol:g} / atol {TIGHT.atol:g}); compiled forward tangents: {compiled.TANGENTS}")
+          f"(yardsticks: rtol {TIGHT.rtol:g} / atol {TIGHT.atol:g}); compiled forward tangents: {COMPILED.tangents}")
     print(f"sources: {meta['sources']}")
     print(f"adjoint output grid spacing {dt:.3g} s" + (f" (= ln({ADJOINT_AMPLIFICATION:g}) / {lam:.3g} 1/s, the "
           "fastest decay rate of the linearized model)" if a.adjoint_dt is None else " (--adjoint-dt)")
@@ -484,7 +471,7 @@ def main(argv: list[str] | None = None) -> dict:
     study = _adjoint_study(a, base_mb) if "adjoint" in a.methods and a.adjoint_study else []
     meta["load_end"] = load()
     meta["wall_s"] = time.perf_counter() - t_start
-    meta["sources_unchanged"] = sources_digest() == meta["sources"]
+    meta["sources_unchanged"] = source_digest() == meta["sources"]
 
     print("\n" + TABLE_HEAD)
     for r in rows:

@@ -49,7 +49,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import sys
@@ -64,11 +63,13 @@ from scipy.sparse.csgraph import reverse_cuthill_mckee
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from tss_engine import ATOL, MODEL, RTOL, depth, load  # noqa: E402 - the sibling benchmark's model and helpers
 
-from tsopt.integrate import Solver, backends, simulate, stiff  # noqa: E402
+from tsopt.integrate import Solver, simulate  # noqa: E402
+from tsopt.integrate.backends import traced  # noqa: E402
+from tsopt.integrate.backends.numba.implicit import model as implicit_model  # noqa: E402
+from tsopt.studies.tracking.records import provenance  # noqa: E402
 from tsopt.systems.tss import TetheredSatelliteSystem  # noqa: E402
 from tsopt.systems.tss.criteria import TSSEnergyCriterion  # noqa: E402
 from tsopt.systems.tss.linear import linearize, modes  # noqa: E402
-from tsopt.studies.tracking.records import provenance  # noqa: E402
 
 #: damping ratio below which a mode counts as lightly damped
 LIGHT = 0.1
@@ -76,35 +77,6 @@ LIGHT = 0.1
 TIGHT = Solver("numba", "DOP853", 1e-12, 1e-10, max_steps=10_000_000)
 #: where DOP853's stability region meets the negative real axis: |R(z)| = 1 at z = -6.39 (scipy's tableau)
 DOP853_BOUNDARY = 6.39
-
-
-@contextlib.contextmanager
-def counting_steps(stats: dict):
-    """Count the steps of scipy's Radau/BDF inside ``simulate`` (``solve_ivp`` takes a solver
-    class for ``method``; tsopt passes the name, so the names are swapped for counting
-    subclasses while the block runs) and keep ``solve_ivp``'s nfev, njev, nlu in ``stats``."""
-    def counting(base):
-        class Counting(base):
-            def _step_impl(self):
-                stats["steps"] = stats.get("steps", 0) + 1
-                return super()._step_impl()
-        return Counting
-
-    classes = {"Radau": counting(scipy.integrate.Radau), "BDF": counting(scipy.integrate.BDF)}
-    original = backends.solve_ivp
-
-    def solve_ivp(*args, **kw):
-        kw["method"] = classes.get(kw.get("method"), kw.get("method"))
-        sol = original(*args, **kw)
-        for k in ("nfev", "njev", "nlu"):
-            stats[k] = stats.get(k, 0) + int(getattr(sol, k))
-        return sol
-
-    backends.solve_ivp = solve_ivp
-    try:
-        yield stats
-    finally:
-        backends.solve_ivp = original
 
 
 def spectrum(system) -> dict:
@@ -119,11 +91,14 @@ def spectrum(system) -> dict:
             "n_light": len(light), "light_by_kind": {k: {"count": len(v), "max_omega": max(v)} for k, v in kinds.items()}}
 
 
-def jacobian_structure(n_state: int) -> dict:
-    """The pattern of d f / d x that the implicit path found for the model of ``n_state`` states
-    (:mod:`tsopt.integrate.backends.numba.implicit`), its column colors, and its bandwidths (below, above the
-    diagonal) after a reverse Cuthill-McKee ordering: what a banded LU would cost per step."""
-    model = next(m for m in stiff._MODELS.values() if m.n == n_state and m.rows is not None)
+def jacobian_structure(system, criterion) -> dict:
+    """The pattern of d f / d x that the implicit path found for ``system`` (after a solve,
+    :mod:`tsopt.integrate.backends.numba.implicit`), its column colors, and its bandwidths (below, above
+    the diagonal) after a reverse Cuthill-McKee ordering: what a banded LU would cost per step."""
+    criterion.bind(system)
+    values = system.values()
+    model = implicit_model(traced(system, criterion, values, system.prepare(values)))
+    n_state = system.n_state
     # the state block: the pattern holds no criterion rows or columns
     A = scipy.sparse.csr_matrix((np.ones(len(model.rows)), (model.rows, model.cols)), shape=(n_state, n_state))
     perm = reverse_cuthill_mckee(scipy.sparse.csr_matrix(A + A.T), symmetric_mode=True)
@@ -132,13 +107,13 @@ def jacobian_structure(n_state: int) -> dict:
             "rcm_band_below": int((r - c).max()), "rcm_band_above": int((c - r).max())}
 
 
-def timed_solve(s, c, grid, sol: Solver, stats: dict | None = None):
-    """``(wall seconds, trajectory)`` of one solve on ``grid`` (the kernel built before timing)."""
+def timed_solve(s, c, grid, sol: Solver):
+    """``(wall seconds, trajectory)`` of one solve on ``grid`` (the kernel built before timing);
+    the trajectory's ``stats`` hold the steps, evaluations, Jacobians and factorizations."""
     simulate(s, c, t_eval=[0.0, 1.0], solver=sol)
-    with counting_steps({} if stats is None else stats):
-        t0 = time.perf_counter()
-        tr = simulate(s, c, t_eval=grid, solver=sol)
-        return time.perf_counter() - t0, tr
+    t0 = time.perf_counter()
+    tr = simulate(s, c, t_eval=grid, solver=sol)
+    return time.perf_counter() - t0, tr
 
 
 def one_n(n: int, a) -> dict:
@@ -196,12 +171,13 @@ def one_n(n: int, a) -> dict:
     runs = [(m, RTOL, atol) for m in a.methods for atol in (ATOL, *a.atols)]
     runs += [(m, a.accurate[0], a.accurate[1]) for m in a.accurate_methods]
     for method, rtol, atol in runs:
-        w, tr = timed_solve(s, c, grid, Solver("numba", method, rtol, atol), st := {})
+        w, tr = timed_solve(s, c, grid, Solver("numba", method, rtol, atol))
+        st = {k: tr.stats[k] for k in ("steps", "nfev", "njev", "nlu")}
         err = off(s, tr)
         key = method if (rtol, atol) == (RTOL, ATOL) else (
             f"{method} atol={atol:g}" if rtol == RTOL else f"{method} rtol={rtol:g} atol={atol:g}")
         if "jacobian" not in row:
-            row["jacobian"] = jacobian_structure(s.n_state)
+            row["jacobian"] = jacobian_structure(s, c)
         row[key] = {"wall_s": w, "ms_per_sim_s": 1e3 * w / a.t_end, "rtol": rtol, "atol": atol, **st,
                     "mean_step_s": a.t_end / max(st.get("steps", 0), 1), "depth_vs_tight_m": err,
                     "psi": float(tr.psi[0]), "failed": bool(tr.failed.any())}

@@ -1,6 +1,6 @@
 """Criteria in the standard form of eq. (6): psi = G(t_end, x_end, p) + int F dt.
 
-The integral part is integrated by :func:`tsopt.integrate.simulate` as extra states
+The integral part is integrated by :func:`tsopt.integrate.simulation` as extra states
 (quadrature), so any criterion in this form plugs in without touching the integrator. Like
 right-hand sides, criteria must be complex-analytic (see :mod:`tsopt.dynamics.base`).
 """

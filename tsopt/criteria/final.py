@@ -196,7 +196,7 @@ class FinalCondition(AbstractFinalCondition):
 class UntilEvent(AbstractCriterion):
     """A criterion of eq. (6) evaluated at a final condition (eq. 3) instead of ``system.t_end``.
 
-    :func:`tsopt.integrate.simulate` (and so :func:`tsopt.value_and_grad`, every
+    :func:`tsopt.integrate.simulation` (and so :func:`tsopt.value_and_grad`, every
     :class:`tsopt.DesignProblem` and every optimizer) ends each member's simulation at the
     condition's root and differentiates through its time. In a config:
     ``system.final_condition: {_target_: tsopt.ZeroCrossing, state: theta, count: 4}``.

@@ -60,6 +60,23 @@ def scalar(v):
     return v
 
 
+def per_member(fn, values: Mapping[str, object], device=None) -> dict:
+    """``fn`` (a function of a ``{name: float}`` mapping returning ``{name: float}``) applied once
+    where every value is a number, else member by member where some are ``(B,)`` tensors (one value
+    per batch member): ``{name: float}`` or ``{name: (B,) float64 tensor}``.
+
+    Models derive constants from constants this way (``W = sqrt(mu / R0^3)``, ``cos(theta0)``), in
+    Python arithmetic on Python floats, so that a batch whose members differ in a constant computes
+    each member exactly as a model built with that constant does."""
+    batched = {k: v.detach().reshape(-1) for k, v in values.items() if isinstance(v, torch.Tensor)}
+    if not batched:
+        return fn(values)
+    B = max(v.numel() for v in batched.values())
+    rows = [fn({k: (float(batched[k][b if batched[k].numel() > 1 else 0]) if k in batched else v)
+                for k, v in values.items()}) for b in range(B)]
+    return {k: torch.tensor([r[k] for r in rows], dtype=torch.float64, device=device) for k in rows[0]}
+
+
 def stack_last(xp: ModuleType, arrays):
     """``xp.stack(arrays, axis=-1)``; for numpy built as ``np.array(arrays)`` and a transpose.
 

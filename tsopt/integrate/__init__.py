@@ -1,6 +1,6 @@
 """The engine: :func:`simulate`, its settings (:class:`Solver`) and its result (:class:`Trajectory`).
 
-- :mod:`~tsopt.integrate.simulate`: the one entry; names become objects once;
+- :mod:`~tsopt.integrate.simulation`: the one entry; names become objects once;
 - :mod:`~tsopt.integrate.ode`: the extended state, budgets, failures, the recorded path;
 - :mod:`~tsopt.integrate.backends`: one object per backend (compiled numba kernels, scipy,
   torchdiffeq), each with one ``solve``;
@@ -21,7 +21,7 @@ from tsopt.integrate.sensitivities import (
     get_gradient_method,
     gradient_method_names,
 )
-from tsopt.integrate.simulate import simulate
+from tsopt.integrate.simulation import simulate
 from tsopt.integrate.solver import BACKENDS, SCIPY_METHODS, TORCHDIFFEQ_METHODS, Solver
 from tsopt.integrate.trajectory import Trajectory
 

@@ -48,6 +48,7 @@ import torch
 from tsopt.criteria import AbstractCriterion, AbstractFinalCondition, NonSmoothCriterion
 from tsopt.dynamics.base import AbstractSystem
 from tsopt.integrate.backends import ScipyBackend
+from tsopt.integrate.backends.scipy_ivp import drive
 from tsopt.integrate.ode import COMPLEX_STEP, Budget, BudgetSpent, batch_size, single_blas_thread, to_numpy
 from tsopt.integrate.sensitivities import (
     AbstractGradientMethod,
@@ -213,49 +214,48 @@ def _locate(system, criterion, condition, p, B, t_out, solver: Solver) -> _Locat
     last = np.where(dead, 0.0, np.sign(h_prev))
     count = np.zeros(B, dtype=int)
     k, direction = condition.count, condition.direction
-    steps, fail = 0, ""
-    with single_blas_thread():
-        while ode.status == "running" and not done.all():
-            steps += 1
-            try:
-                if steps > int(solver.max_steps):
-                    raise BudgetSpent
-                message = ode.step()
-            except BudgetSpent:
-                fail = budget.spent(f"event search (scipy {method})")
-                break
-            if ode.status == "failed":
-                fail = f"event search (scipy {method}) failed: {message}"
-                break
-            t0, t1 = float(ode.t_old), float(ode.t)
-            dense = ode.dense_output()
-            if out is not None:
-                sel = (t_out > t0) & (t_out <= t1)
-                if sel.any():
-                    out[sel] = dense(t_out[sel]).T.reshape(-1, B, m)
-            ts = t0 + (t1 - t0) * np.arange(1, _WATCH + 1) / _WATCH
-            ts[-1] = t1
-            Ys = dense(ts[:-1]).T.reshape(-1, B, m) if _WATCH > 1 else np.zeros((0, B, m))
-            Ys = np.concatenate([Ys, ode.y.reshape(1, B, m)])
-            ta, ha = t0, h_prev
-            for j, tb in enumerate(ts):
-                hb = H(tb, Ys[j])
-                sb = np.sign(hb)
-                cross = ~done & (last != 0) & (sb != 0) & (sb != last)
-                counted = cross & ((sb == direction) if direction else True)
-                hit = counted & (count + 1 == k)
-                count += counted
-                if hit.any():
-                    idx = np.flatnonzero(hit)
-                    t_event[idx] = _illinois(_member_h(dense, H, B, m, idx, Ys[j]), ta, float(tb), ha[idx], hb[idx])
-                    found[idx] = True
-                    done[idx] = True
-                last = np.where(sb != 0, sb, last)
-                ta, ha = float(tb), hb
-            h_prev = ha
-            alive = system.valid(Ys[-1][:, :n], p_np)
-            if alive is not None:
-                done |= ~np.asarray(alive, dtype=bool)
+    fail = ""
+
+    def watch(ode, _dense):  # after each step: outputs, roots of H, members that left the domain
+        nonlocal h_prev, last
+        t0, t1 = float(ode.t_old), float(ode.t)
+        dense = ode.dense_output()
+        if out is not None:
+            sel = (t_out > t0) & (t_out <= t1)
+            if sel.any():
+                out[sel] = dense(t_out[sel]).T.reshape(-1, B, m)
+        ts = t0 + (t1 - t0) * np.arange(1, _WATCH + 1) / _WATCH
+        ts[-1] = t1
+        Ys = dense(ts[:-1]).T.reshape(-1, B, m) if _WATCH > 1 else np.zeros((0, B, m))
+        Ys = np.concatenate([Ys, ode.y.reshape(1, B, m)])
+        ta, ha = t0, h_prev
+        for j, tb in enumerate(ts):
+            hb = H(tb, Ys[j])
+            sb = np.sign(hb)
+            cross = ~done & (last != 0) & (sb != 0) & (sb != last)
+            counted = cross & ((sb == direction) if direction else True)
+            hit = counted & (count + 1 == k)
+            count[:] += counted
+            if hit.any():
+                idx = np.flatnonzero(hit)
+                t_event[idx] = _illinois(_member_h(dense, H, B, m, idx, Ys[j]), ta, float(tb), ha[idx], hb[idx])
+                found[idx] = True
+                done[idx] = True
+            last = np.where(sb != 0, sb, last)
+            ta, ha = float(tb), hb
+        h_prev = ha
+        alive = system.valid(Ys[-1][:, :n], p_np)
+        if alive is not None:
+            done[:] |= ~np.asarray(alive, dtype=bool)
+        return bool(done.all())
+
+    try:
+        with single_blas_thread():
+            _, status, message, _ = drive(ode, None, watch, max_steps=int(solver.max_steps))
+        if status < 0:
+            fail = f"event search (scipy {method}) failed: {message}"
+    except BudgetSpent:
+        fail = budget.spent(f"event search (scipy {method})")
     if fail:
         reasons = [r or ("" if d else fail) for r, d in zip(reasons, done)]
     return _Located(t_event, found, reasons, out, counter[0])
@@ -299,7 +299,7 @@ def _along_flow(fn, T, x, f, *rest):
 
 def solve_until(system: AbstractSystem, criterion: AbstractCriterion, condition: AbstractFinalCondition,
                 params, t_eval, solver: Solver, method: AbstractGradientMethod) -> Trajectory:
-    """:func:`tsopt.integrate.simulate` with a final condition (see the module docstring).
+    """:func:`tsopt.integrate.simulation` with a final condition (see the module docstring).
 
     Returns:
         A :class:`~tsopt.integrate.Trajectory` whose ``t_end`` ``(B,)`` (s) is each member's end
@@ -408,5 +408,5 @@ def solve_until(system: AbstractSystem, criterion: AbstractCriterion, condition:
     return Trajectory(
         t=t, x=x, integrals=integrals, psi=psi, failed=failed, reasons=reasons, params=p_real,
         nfev=tr.nfev + loc.nfev, path=tr.path, dpsi=dpsi, dx=dx, t_end=t_end, x_end=x_end, dt_end=dt_end, event=event,
-        budget=tr.budget,
+        budget=tr.budget, stats=tr.stats,
     )

@@ -81,7 +81,7 @@ class Budget:
 
 @dataclass(frozen=True)
 class SolvePath:
-    """What one solve ran, as :func:`tsopt.integrate.simulate` chose it.
+    """What one solve ran, as :func:`tsopt.integrate.simulation` chose it.
 
     Attributes:
         backend: ``"numba"``, ``"scipy"`` or ``"torchdiffeq"``.
@@ -254,11 +254,13 @@ class Task:
 class Outcome:
     """A backend's answer: the extended states ``(T, B, m)`` (NaN where a member failed), a
     reason per member (``""`` where it succeeded or left the model's domain, which the caller
-    reports with the model's own reason) and the path that ran."""
+    reports with the model's own reason), the path that ran and what it cost (``stats``: steps
+    summed over the members, and for scipy's implicit methods ``njev``/``nlu``, where known)."""
 
     out: torch.Tensor
     reasons: list[str]
     path: SolvePath
+    stats: dict = dataclasses.field(default_factory=dict)
 
 
 def nan_states(task: Task) -> torch.Tensor:

@@ -85,6 +85,7 @@ class Solver:
     control_tangents: bool = True
     tangents: str = "symbolic"
     split_directions: bool = True
+    threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -113,6 +114,9 @@ class Solver:
             raise ValueError(f"solver.tangents={self.tangents!r} is unknown; allowed: {list(TANGENTS)}")
         if not isinstance(self.split_directions, bool):
             raise ValueError(f"solver.split_directions={self.split_directions!r} must be true or false")
+        if self.threads is not None and not (isinstance(self.threads, int) and not isinstance(self.threads, bool)
+                                             and self.threads >= 1):
+            raise ValueError(f"solver.threads={self.threads!r} must be an integer >= 1, or null (numba's thread count)")
         if not isinstance(self.compile, bool):
             raise ValueError(f"solver.compile={self.compile!r} must be true or false")
         if self.compile and (self.backend != "torchdiffeq" or self.method not in COMPILED_METHODS or self.options):

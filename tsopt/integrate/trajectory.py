@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -19,7 +20,7 @@ log = logging.getLogger("tsopt")
 
 @dataclass
 class Trajectory:
-    """Result of :func:`tsopt.integrate.simulate`.
+    """Result of :func:`tsopt.integrate.simulation`.
 
     Attributes:
         t: output times ``(T,)`` (s).
@@ -39,6 +40,8 @@ class Trajectory:
         dt_end: ``{name: (B,)}`` sensitivities of ``t_end`` (final condition, ``"forward"``).
         event: ``(B,)`` bool, under a final condition: the member ended at its event.
         budget: the solve's :class:`~tsopt.integrate.ode.Budget` (:meth:`backward_budget`).
+        stats: what the solve cost where the backend counts it: ``steps`` (summed over the
+            members), ``nfev``, and scipy's ``njev`` and ``nlu`` (implicit methods).
     """
 
     t: torch.Tensor
@@ -57,6 +60,7 @@ class Trajectory:
     dt_end: dict[str, torch.Tensor] | None = None
     event: torch.Tensor | None = None
     budget: Budget | None = None
+    stats: dict = dataclasses.field(default_factory=dict)
 
     @property
     def batch(self) -> int:
@@ -97,7 +101,7 @@ def finish(system, values: Mapping[str, torch.Tensor], sol: Solution, nfev: int,
     reasons = [r if bool(fl) else "" for r, fl in zip(reasons, failed.tolist())]
     return Trajectory(
         t=sol.t, x=x, integrals=sol.q, psi=psi, failed=failed, reasons=reasons, params=sol.params,
-        nfev=nfev, path=sol.path, dpsi=dpsi, dx=sol.dx, budget=budget,
+        nfev=nfev, path=sol.path, dpsi=dpsi, dx=sol.dx, budget=budget, stats=sol.stats,
     )
 
 

@@ -31,7 +31,7 @@ import torch
 
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.integrate import BudgetSpent, ForwardSensitivity, Solver, SolvePath, get_gradient_method, simulate
+from tsopt.integrate import BudgetSpent, ForwardSensitivity, SolvePath, Solver, get_gradient_method, simulate
 from tsopt.params import DesignSpace
 
 METHODS = ("adjoint", "backprop", "forward", "fd")

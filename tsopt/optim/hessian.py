@@ -30,7 +30,7 @@ from tsopt.criteria import AbstractCriterion, NonSmoothCriterion, UntilEvent
 from tsopt.dynamics.base import AbstractSystem
 from tsopt.integrate import Solver, simulate
 from tsopt.integrate.backends import TraceError, traced
-from tsopt.integrate.sensitivities import second_order
+from tsopt.integrate.sensitivities import solve_second_order
 from tsopt.optim.gradients import full_params, value_and_grad
 from tsopt.params import DesignSpace
 
@@ -193,5 +193,5 @@ def _second_order(system, criterion, space, U, V, solver) -> HessianVectorProduc
         raise ValueError(f"hessian method 'second_order' integrates to system.t_end and differentiates a smooth "
                          f"criterion; {type(criterion).__name__} is not one (a final condition, or no derivative): "
                          "use method='fd' (central differences of its gradients)")
-    out = second_order(system, criterion, lambda u: full_params(space, u), U, V, solver)
+    out = solve_second_order(system, criterion, lambda u: full_params(space, u), U, V, solver)
     return HessianVectorProducts(out.psi, out.grad, out.hv, out.failed, out.reasons, len(U))

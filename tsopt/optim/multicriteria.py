@@ -36,13 +36,13 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import torch
 
-from tsopt.optim.constraints import ConstraintSet
 from tsopt.criteria import AbstractCriterion, AbstractMultiCriterion, UntilEvent
 from tsopt.dynamics.base import AbstractSystem
 from tsopt.integrate import Solver, simulate
 from tsopt.optim import CMAES, SLSQP, AbstractOptimizer, DesignProblem, OptimizationResult, TrustConstr, register_optimizer
-from tsopt.optim.problem import merge_params
+from tsopt.optim.constraints import ConstraintSet
 from tsopt.optim.gradients import full_params
+from tsopt.optim.problem import merge_params
 
 log = logging.getLogger("tsopt")
 

@@ -17,6 +17,7 @@ import threading
 import time
 import warnings
 from collections.abc import Sequence
+from pathlib import Path
 
 import cma
 import numpy as np
@@ -54,16 +55,19 @@ def _feasible(x: np.ndarray, psi: float, problem: DesignProblem) -> bool:
 
 @contextlib.contextmanager
 def _no_pycma_files():
-    """pycma's augmented Lagrangian builds file loggers (``outcmaes/*auglag*``, in the working
-    directory) when it first runs, whatever ``logging=0`` says later; pycma's own comment names
-    ``_Logger = LoggerDummy`` as the switch. Set only while tsopt's calls run."""
-    handler = cma.constraints_handler
-    saved = handler._Logger
-    handler._Logger = cma.logger.LoggerDummy
+    """pycma's augmented Lagrangian builds its file loggers on its first evaluation, whatever
+    ``logging=0`` says later: they create an empty ``outcmaes/`` below the working directory
+    (and, with ``logging=0``, write nothing into it). The folder, where this call created it and
+    it is still empty, is removed again: only public behaviour of pycma and the standard library
+    (pycma's own switch is a private module attribute)."""
+    folder = Path("outcmaes")
+    existed = folder.exists()
     try:
         yield
     finally:
-        handler._Logger = saved
+        if not existed:
+            with contextlib.suppress(OSError):  # not empty (someone else's files), or gone already
+                folder.rmdir()
 
 
 def _finite(v: float) -> float | None:

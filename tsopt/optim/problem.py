@@ -9,13 +9,13 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from tsopt.optim.constraints import ConstraintSet, as_constraints
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.optim.hessian import hessian_vector_product
 from tsopt.integrate import Solver, simulate
-from tsopt.params import DesignSpace
+from tsopt.optim.constraints import ConstraintSet, as_constraints
 from tsopt.optim.gradients import Evaluation, check_sensitivity, full_params, value_and_grad
+from tsopt.optim.hessian import hessian_vector_product
+from tsopt.params import DesignSpace
 
 log = logging.getLogger("tsopt")
 

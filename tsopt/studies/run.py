@@ -15,12 +15,12 @@ import torch
 from hydra.utils import get_method, instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from tsopt.criteria import AbstractCriterion, AbstractMultiCriterion
+from tsopt.criteria import AbstractCriterion, AbstractMultiCriterion, UntilEvent
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.criteria import UntilEvent
 from tsopt.integrate import Solver, simulate
-from tsopt.optim.multicriteria import criteria_at_many
 from tsopt.optim import DesignProblem, OptimizationResult, minimize_lockstep, psi_at_many
+from tsopt.optim.gradients import check_sensitivity
+from tsopt.optim.multicriteria import criteria_at_many
 from tsopt.params import GROUPS, DesignSpace, design_parameters
 from tsopt.studies.report import StudyReport, best_per_concept
 from tsopt.studies.report import tight as tight_psi
@@ -36,7 +36,6 @@ from tsopt.studies.rundir import (
     save_checkpoint,
     stored_config,
 )
-from tsopt.optim.gradients import check_sensitivity
 from tsopt.studies.termination import pending
 from tsopt.studies.tracking.records import (
     AbstractTracker,

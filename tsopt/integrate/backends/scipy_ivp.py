@@ -63,12 +63,52 @@ class BudgetedRHS:
         return [NONFINITE_START if d else "" for d in self.dead]
 
 
-def solve_members(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver, budget: Budget, jac=None):
-    """``solve_ivp`` of ``func`` (``forward(t, Y)`` in numpy) from ``s0`` ``(B, m)`` over ``t``.
+def drive(ode, t_eval: np.ndarray | None, each_step=None, max_steps: int | None = None):
+    """Step a scipy ``OdeSolver`` to its ``t_bound``: the one loop of every scipy integration here.
+
+    The outputs at ``t_eval`` (increasing, within the span) are read off each step's dense output
+    as ``solve_ivp`` reads them (so the numbers are ``solve_ivp``'s); ``each_step(ode, dense)``,
+    called after every accepted step (``dense`` the step's dense output where one was made, else
+    None), may return True to stop there; more than ``max_steps`` steps raise
+    :class:`~tsopt.integrate.ode.BudgetSpent`.
+
+    Returns:
+        ``(ys, status, message, steps)``: the outputs ``(len(t_eval), n)`` reached so far (None
+        without ``t_eval``), 0 (finished), 1 (stopped by ``each_step``) or -1 (failed), the
+        solver's message and the steps taken.
+    """
+    ys, i, steps, status, message = [], 0, 0, None, ""
+    while status is None:
+        if max_steps is not None and steps >= max_steps:
+            raise BudgetSpent
+        message = ode.step()
+        steps += 1
+        if ode.status == "finished":
+            status = 0
+        elif ode.status == "failed":
+            status = -1
+            break
+        dense = None
+        if t_eval is not None:
+            j = int(np.searchsorted(t_eval, ode.t, side="right"))  # an output time equal to t is included
+            if j > i:
+                dense = ode.dense_output()
+                ys.append(dense(t_eval[i:j]))
+                i = j
+        if each_step is not None and each_step(ode, dense) and status is None:
+            status = 1
+    out = None if t_eval is None else (np.hstack(ys).T if ys else np.empty((0, ode.y.size)))
+    return out, status, message, steps
+
+
+def solve_members(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver, budget: Budget, jac=None, stats=None):
+    """``solver.method`` of scipy on ``func`` (``forward(t, Y)`` in numpy) from ``s0`` ``(B, m)`` over
+    ``t``, the batch as one system.
 
     Returns ``(out, reasons)``: the states ``(T, B, m)`` (None where the whole solve failed) and
     a reason per member. The step budget is a budget of evaluations (DOP853 takes 12 per step,
-    others fewer: 16 per step).
+    others fewer: 16 per step). ``stats``, a dict, gains the steps, evaluations and, for the
+    implicit methods, Jacobians and LU factorizations.
     """
     shape = tuple(s0.shape)
     fun = BudgetedRHS(func, shape, budget, 16 * int(solver.max_steps))
@@ -78,18 +118,25 @@ def solve_members(func, s0: torch.Tensor, t: torch.Tensor, solver: Solver, budge
     if fun.dead.all():
         return None, reasons
     what = f"scipy {solver.method}"
+    ode = None
     try:
         with single_blas_thread():
-            sol = scipy.integrate.solve_ivp(
-                fun, (float(t_np[0]), float(t_np[-1])), y0.reshape(-1),
-                method=solver.method, t_eval=t_np, rtol=solver.rtol, atol=solver.atol,
+            ode = getattr(scipy.integrate, solver.method)(
+                fun, float(t_np[0]), y0.reshape(-1), float(t_np[-1]), rtol=solver.rtol, atol=solver.atol,
                 **({} if jac is None else {"jac": jac}),
             )
+            ys, status, message, steps = drive(ode, t_np)
     except BudgetSpent:
         return None, [budget.spent(what)] * shape[0]
-    if sol.status < 0 or sol.y.shape[1] != len(t_np):
-        return None, [f"{what} failed: {sol.message}"] * shape[0]
-    out = torch.from_numpy(np.ascontiguousarray(sol.y.T)).to(s0.device).view(len(t_np), *shape)
+    finally:
+        if stats is not None and ode is not None:
+            for key, v in (("nfev", ode.nfev), ("njev", ode.njev), ("nlu", ode.nlu)):
+                stats[key] = stats.get(key, 0) + int(v)
+    stats = {} if stats is None else stats
+    stats["steps"] = stats.get("steps", 0) + steps
+    if status < 0 or ys.shape[0] != len(t_np):
+        return None, [f"{what} failed: {message}"] * shape[0]
+    out = torch.from_numpy(np.ascontiguousarray(ys)).to(s0.device).view(len(t_np), *shape)
     if fun.dead.any():
         out[:, torch.from_numpy(fun.dead)] = float("nan")
         return out, reasons
@@ -160,13 +207,14 @@ class ScipyBackend(AbstractBackend):
             tangents = "jvp+complex"
         else:
             raise ValueError(f"the scipy backend does not solve tasks of kind {task.kind!r}")
-        out, reasons = solve_members(func, task.s0.detach(), task.t, self.solver, task.budget)
+        stats: dict = {}
+        out, reasons = solve_members(func, task.s0.detach(), task.t, self.solver, task.budget, stats=stats)
         if out is None:
             out = torch.full((len(task.t),) + tuple(task.s0.shape), float("nan"), dtype=task.s0.dtype,
                              device=task.s0.device)
         path = SolvePath("scipy", "solve_ivp", self.solver.method, "", tangents, self.solver.rtol, self.solver.atol,
                          self.note)
-        return Outcome(out, reasons, path)
+        return Outcome(out, reasons, path, stats)
 
     def stepper(self, system, criterion, p, y0: np.ndarray, t_bound: float, evaluations: int, budget: Budget,
                 counter: list):

@@ -35,7 +35,7 @@ batch size compiles once more, then any size reuses it) and grad mode, so ``comp
 pays over the many solves of an optimization, not for one solve. Model constants (``m``,
 ``g``, ...) are compiled in as guarded constants: a model whose constants change compiles
 again (once; a further change reuses a version with the constant as an input), which is
-correct, not stale. Dynamo keeps at most ``torch._dynamo.config.recompile_limit`` (8) versions
+correct, not stale. Dynamo keeps at most its recompile limit (8) of versions
 of the one step function per process (model classes x batch shapes x grad modes) and runs
 the step uncompiled past that, with a warning in the log.
 """
@@ -210,10 +210,22 @@ def odeint(system, criterion, n: int, p, s0: torch.Tensor, t: torch.Tensor, *, m
                 h = t1 - t0
                 if not h > 0.0:
                     raise StepFailed(f"underflow in dt {h}")
-                y1, f1, ratio_t = step(
-                    system, criterion, n, method, torch.tensor(t0, dtype=dtype, device=device),
-                    torch.tensor(h, dtype=dtype, device=device), y, fy, p, rtol_t, atol_t,
-                )
+                try:
+                    y1, f1, ratio_t = step(
+                        system, criterion, n, method, torch.tensor(t0, dtype=dtype, device=device),
+                        torch.tensor(h, dtype=dtype, device=device), y, fy, p, rtol_t, atol_t,
+                    )
+                except Exception as err:
+                    if n_steps > 1:
+                        raise
+                    # the first step compiles (a new model, batch shape or grad mode): a model the
+                    # compiler cannot take into one graph fails here (torch.compile's exception
+                    # types are not public)
+                    raise ValueError(
+                        f"solver.compile=true: the step of {type(system).__name__} with {type(criterion).__name__} "
+                        f"does not compile into one graph ({str(err).splitlines()[0] if str(err) else type(err).__name__}); "
+                        "use solver.compile=false"
+                    ) from err
                 ratio = ratio_t.item()
                 evaluations += n_stages
                 if not math.isfinite(ratio):
@@ -226,11 +238,6 @@ def odeint(system, criterion, n: int, p, s0: torch.Tensor, t: torch.Tensor, *, m
                 else:
                     dt = h * min(_IFACTOR, max(_SAFETY / ratio ** (1.0 / order), 1.0 if ratio < 1.0 else _DFACTOR))
             out.append(y)
-    except torch._dynamo.exc.Unsupported as err:
-        raise ValueError(
-            f"solver.compile=true: the step of {type(system).__name__} with {type(criterion).__name__} does not "
-            f"compile into one graph ({str(err).splitlines()[0]}); use solver.compile=false"
-        ) from err
     finally:
         if counter is not None:
             counter[0] += evaluations

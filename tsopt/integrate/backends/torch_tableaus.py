@@ -1,3 +1,4 @@
+# ruff: noqa: E501  (coefficient tables, one stage per line)
 """The Butcher tableaus of torchdiffeq's adaptive Runge-Kutta methods, as Python floats.
 
 Copied from torchdiffeq 0.2.5 (``torchdiffeq/_impl/{dopri8,dopri5,bosh3,fehlberg2,adaptive_heun}.py``,

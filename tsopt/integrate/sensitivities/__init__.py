@@ -1,5 +1,5 @@
 """How a solve yields d psi / d p: one object per gradient method, passed to
-:func:`tsopt.integrate.simulate` as ``sensitivity=`` (diffrax's ``diffeqsolve(..., adjoint=)``
+:func:`tsopt.integrate.simulation` as ``sensitivity=`` (diffrax's ``diffeqsolve(..., adjoint=)``
 is the model: the method is an argument object, not a string branch).
 
 - :class:`NoGradient`: values only (``sensitivity=None``);
@@ -7,7 +7,7 @@ is the model: the method is an argument object, not a string branch).
   (:mod:`~tsopt.integrate.sensitivities.autograd`);
 - :class:`ForwardSensitivity`: the sensitivity equations integrated with the state
   (:mod:`~tsopt.integrate.sensitivities.forward`);
-- :func:`second_order`: directional second-order sensitivities, Hessian-vector products
+- :func:`solve_second_order`: directional second-order sensitivities, Hessian-vector products
   (:mod:`~tsopt.integrate.sensitivities.second_order`).
 
 :func:`get_gradient_method` is the one place that turns a name into an object and checks it
@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from tsopt.integrate.sensitivities.autograd import Adjoint, Backprop, NoGradient
 from tsopt.integrate.sensitivities.base import AbstractGradientMethod, Problem, Solution
 from tsopt.integrate.sensitivities.forward import ForwardSensitivity, complex_directions
-from tsopt.integrate.sensitivities.second_order import SecondOrder, second_order
+from tsopt.integrate.sensitivities.second_order import SecondOrder, solve_second_order
 from tsopt.integrate.solver import Solver
 
 #: the gradient methods by name (``simulate(sensitivity=...)``; ``None``: values only)
@@ -31,7 +31,7 @@ GRADIENT_METHODS: dict[str, type[AbstractGradientMethod]] = {
 
 __all__ = [
     "AbstractGradientMethod", "Adjoint", "Backprop", "ForwardSensitivity", "GRADIENT_METHODS", "NoGradient", "Problem",
-    "SecondOrder", "Solution", "complex_directions", "get_gradient_method", "gradient_method_names", "second_order",
+    "SecondOrder", "Solution", "complex_directions", "get_gradient_method", "gradient_method_names", "solve_second_order",
 ]
 
 

@@ -40,7 +40,7 @@ class _Plain(AbstractGradientMethod):
         x, q = sol[..., :n], sol[..., n:]
         psi = torch.as_tensor(criterion(float(system.t_end), x[-1], q[-1], p)).expand(B)
         return Solution(t=t, x=x, q=q, psi=psi, params=p, reasons=outcome.reasons,
-                        path=dataclasses.replace(outcome.path, gradient=self.name))
+                        path=dataclasses.replace(outcome.path, gradient=self.name), stats=outcome.stats)
 
 
 class NoGradient(_Plain):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -15,7 +16,7 @@ from tsopt.integrate.solver import Solver
 
 @dataclass
 class Problem:
-    """One simulation, as :func:`tsopt.integrate.simulate` hands it to a gradient method.
+    """One simulation, as :func:`tsopt.integrate.simulation` hands it to a gradient method.
 
     Attributes:
         system, criterion: the model and its bound criterion.
@@ -54,6 +55,7 @@ class Solution:
     path: SolvePath
     dpsi: dict[str, torch.Tensor] | None = None
     dx: dict[str, torch.Tensor] | None = None
+    stats: dict = dataclasses.field(default_factory=dict)
 
 
 class AbstractGradientMethod(abc.ABC):

@@ -95,4 +95,5 @@ class ForwardSensitivity(AbstractGradientMethod):
         dpsi = {name: psic[:, j].imag / COMPLEX_STEP for j, name in enumerate(wrt)}
         dx = {name: S[:, :, j] for j, name in enumerate(wrt)}
         return Solution(t=t, x=x, q=q, psi=psi, params=p_real, reasons=outcome.reasons,
-                        path=dataclasses.replace(outcome.path, gradient=self.name), dpsi=dpsi, dx=dx)
+                        path=dataclasses.replace(outcome.path, gradient=self.name), dpsi=dpsi, dx=dx,
+                        stats=outcome.stats)

@@ -116,7 +116,7 @@ def _rows(d: _Design, keys: list[str]) -> np.ndarray:
     return rows
 
 
-def second_order(system, criterion, params_of: ParamsOf, U: np.ndarray, V: np.ndarray, solver: Solver) -> SecondOrder:
+def solve_second_order(system, criterion, params_of: ParamsOf, U: np.ndarray, V: np.ndarray, solver: Solver) -> SecondOrder:
     """psi, d psi / du and ``H(u_b) v_b`` of the designs ``U`` ``(k, h)`` along ``V`` ``(k, h)``.
 
     Args:

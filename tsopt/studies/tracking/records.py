@@ -87,6 +87,19 @@ def _git_commit() -> dict:
         return {"commit": None, "dirty": None}
 
 
+def source_digest() -> str:
+    """sha1 (12 hex digits) of every tsopt source file on disk, in path order: which code a process
+    imported (with the git commit: whether uncommitted changes were in it), and whether the files
+    changed during a long run (compare the digest at its start and its end)."""
+    import hashlib
+
+    root = Path(__file__).resolve().parents[2]
+    digest = hashlib.sha1()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()[:12]
+
+
 def provenance(cfg=None, seeds: Mapping | None = None) -> dict:
     """Versions, git commit, seeds, device and command line of this process."""
     import cma
@@ -101,6 +114,7 @@ def provenance(cfg=None, seeds: Mapping | None = None) -> dict:
     return {
         "tsopt": tsopt.__version__,
         "git": _git_commit(),
+        "sources": source_digest(),
         "python": platform.python_version(),
         "torch": torch.__version__,
         "numpy": numpy.__version__,

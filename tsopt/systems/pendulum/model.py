@@ -6,7 +6,7 @@ import math
 
 import torch
 
-from tsopt.dynamics.base import AbstractStandardFormSystem, Params, namespace, scalar, stack_last
+from tsopt.dynamics.base import AbstractStandardFormSystem, Params, namespace, per_member, scalar, stack_last
 from tsopt.dynamics.control import sliding_mode_acceleration
 from tsopt.params import ParamSpec, make_parameter, positive
 
@@ -147,25 +147,32 @@ class ElasticPendulum(AbstractStandardFormSystem):
         return {"m": self.m, "g": self.g, "theta0_deg": self.theta0_deg, "r_eq": self.r_eq, "W_ini": self.W_ini,
                 "r_min": self.r_min}
 
+    def _derived(self, k) -> dict[str, float]:
+        """Constants of the start and the rest length, from the model's constants (Python floats)."""
+        theta0 = math.radians(k["theta0_deg"])  # rad
+        mg = k["m"] * k["g"]  # N
+        # a (N): the gravity term m g (1 - cos theta0) of the start's energy quadratic, eq. (42)
+        return {"theta0": theta0, "mg": mg, "mg2": mg**2, "a": mg * (1.0 - math.cos(theta0))}
+
     def prepare(self, p: Params) -> dict[str, torch.Tensor]:
-        c, d = p["c"], p["d"]
-        m, g, r_eq = scalar(p["m"]), scalar(p["g"]), scalar(p["r_eq"])
-        theta0 = scalar(p["theta0_deg"])
-        theta0 = math.radians(theta0) if isinstance(theta0, float) else theta0 * (math.pi / 180.0)
+        c, d, m = p["c"], p["d"], scalar(p["m"])
+        k = per_member(self._derived, {name: scalar(p[name]) for name in ("m", "g", "theta0_deg")}, c.device)
+        # m g / c as torch computes a number over a tensor, 1 / c times m g, whether m g is one
+        # number or one per member: the same bits as a model built with that constant
         return {
             "c": c, "d": d, "k": p["k"],
-            "l0": r_eq - m * g / c,  # eq. (41)
+            "l0": scalar(p["r_eq"]) - torch.reciprocal(c) * k["mg"],  # eq. (41)
             "c_m": c / m, "d_m": d / m,  # per unit mass, for rhs
             "m": p["m"], "g": p["g"], "r_eq": p["r_eq"], "W_ini": p["W_ini"], "r_min": p["r_min"],
-            "theta0": torch.as_tensor(theta0, dtype=torch.float64, device=p["m"].device),  # rad
+            **{name: torch.as_tensor(v, dtype=torch.float64, device=c.device) for name, v in k.items()},
         }
 
-    def _spring_at_equilibrium(self, c, m, g):
+    def _spring_at_equilibrium(self, c, p):
         """Spring energy stored at the equilibrium, ``(m g)^2 / (2 c)`` (N m), under the
         literal reading; zero when energies are measured from the equilibrium."""
         if self.W_ini_reading == "above_equilibrium":
             return 0.0 * c
-        return (m * g) ** 2 / (2.0 * c)
+        return torch.reciprocal(2.0 * c) * scalar(p["mg2"])  # as in prepare
 
     def c_min(self) -> float:
         """Smallest stiffness (N/m) for which a start with energy ``W_ini`` exists."""
@@ -178,9 +185,8 @@ class ElasticPendulum(AbstractStandardFormSystem):
     def delta_r(self, p: Params) -> torch.Tensor:
         """``dr`` of eq. (42) for the prepared parameters ``p`` (stiffness ``c`` and the
         constants); see the class docstring."""
-        c, m, g, theta0 = p["c"], scalar(p["m"]), scalar(p["g"]), scalar(p["theta0"])
-        a = m * g * (1.0 - (math.cos(theta0) if isinstance(theta0, float) else torch.cos(theta0)))
-        disc = a * a - 2.0 * c * (a * scalar(p["r_eq"]) + self._spring_at_equilibrium(c, m, g) - scalar(p["W_ini"]))
+        c, a = p["c"], scalar(p["a"])
+        disc = a * a - 2.0 * c * (a * scalar(p["r_eq"]) + self._spring_at_equilibrium(c, p) - scalar(p["W_ini"]))
         sign = 1.0 if self.r0_branch == "compressed" else -1.0
         return (a + sign * torch.sqrt(disc)) / c
 

@@ -7,15 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from tsopt.studies.plots import (
-    plot_convergence,
-    plot_pendulum,
-    plot_pendulum_concepts,
-    plot_pendulum_designs,
-    plot_phase_portraits,
-)
+from tsopt.studies.plots import plot_convergence
 from tsopt.studies.report import StudyReport, best_per_concept
 from tsopt.systems.pendulum.model import TABLE4
+from tsopt.systems.pendulum.plots import plot_pendulum, plot_pendulum_concepts, plot_pendulum_designs, plot_phase_portraits
 
 
 class PendulumReport(StudyReport):

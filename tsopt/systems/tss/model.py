@@ -39,7 +39,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import torch
 
-from tsopt.dynamics.base import AbstractSystem, Params, namespace, scalar
+from tsopt.dynamics.base import AbstractSystem, Params, namespace, per_member, scalar
 from tsopt.dynamics.control import pt1_rate, winch_force
 from tsopt.dynamics.gravity import MU_EARTH, R_EARTH, gravity_gradient_body, point_gravity, point_potential
 from tsopt.dynamics.rigid_body import cardan_xyz, cross, euler_rate, quat_rate, rotate, rotate_transposed
@@ -56,7 +56,7 @@ from tsopt.systems.tss.parameters import (
     spec_value,
     vec3,
 )
-from tsopt.systems.tss.scenario import equilibrium, expand_batch, per_member, start_state
+from tsopt.systems.tss.scenario import equilibrium, expand_batch, start_state
 
 
 class TetheredSatelliteSystem(AbstractSystem):
@@ -231,6 +231,9 @@ class TetheredSatelliteSystem(AbstractSystem):
             "inv_M_S": 1.0 / k["M_S"], "inv_m": 1.0 / m, "inv_M_P": 1.0 / k["M_P"],
             # a link longer than this (centre-of-mass distance squared, m^2) blew up
             "max_link2": ((1.0 + k["max_strain"]) * l0 + k["h_S"] + 10.0) ** 2,
+            # the equilibrium's orbit rate squared and the station's gravity and second-order force
+            "mu_R0_3": k["mu"] / R0**3, "mu_R0_2": k["mu"] / R0**2,
+            "F2S": -1.5 * k["mu"] * (k["I_S_y"] + k["I_S_z"] - 2.0 * k["I_S_x"]) / R0**4,
             "in_plane": math.radians(k["in_plane_deg"]), "out_of_plane": math.radians(k["out_of_plane_deg"]),
         }
 
@@ -391,7 +394,8 @@ class TetheredSatelliteSystem(AbstractSystem):
         if self.offset_energy_fixed:  # the same offset energy EA dl^2 / (2 L_T) for every EA
             longitudinal = longitudinal * torch.sqrt(self.EA.nominal / p["EA"])
         spin = [scalar(p[f"payload_spin_{axis}"]) for axis in "xyz"]
-        x0 = start_state(self, p, scalar(p["in_plane"]), scalar(p["out_of_plane"]), longitudinal, spin)
+        x0 = start_state(self, p, scalar(p["in_plane"]), scalar(p["out_of_plane"]), longitudinal, spin,
+                         scaled=self.offset_energy_fixed)
         return self._filter_start(x0, p)
 
     def equilibrium_state(self, p: Params) -> torch.Tensor:

@@ -13,13 +13,13 @@ so the start is at rest in the orbital frame. The offsets are arguments of
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-from tsopt.dynamics.base import Params, scalar
+from tsopt.dynamics.base import Params, per_member, scalar
 from tsopt.dynamics.rigid_body import quat_from_axis_angle, quat_mul, quat_to_matrix
 
 if TYPE_CHECKING:
@@ -35,19 +35,6 @@ def batch_size(p) -> int:
 
 def expand_batch(v, B):
     return v.expand(B) if v.ndim == 1 else v.reshape(1).expand(B)
-
-
-def per_member(fn: Callable[[Mapping[str, float]], dict], values: Mapping[str, object], device=None) -> dict:
-    """``fn`` of plain floats, applied member by member where some of ``values`` are ``(B,)``
-    tensors (one value per batch member), else once: ``{name: float}`` or ``{name: (B,) tensor}``.
-    Derived constants are Python arithmetic on Python floats, the same whatever the batch."""
-    batched = {k: v.detach().reshape(-1) for k, v in values.items() if isinstance(v, torch.Tensor)}
-    if not batched:
-        return fn(values)
-    B = max(v.numel() for v in batched.values())
-    rows = [fn({k: (float(batched[k][b if batched[k].numel() > 1 else 0]) if k in batched else v)
-                for k, v in values.items()}) for b in range(B)]
-    return {k: torch.tensor([r[k] for r in rows], dtype=torch.float64, device=device) for k in rows[0]}
 
 
 def _col(v):
@@ -90,28 +77,29 @@ def equilibrium(system: TetheredSatelliteSystem, p: Params) -> dict[str, torch.T
     n = system.n
     mu, R0, l0, m = (scalar(p[k]) for k in ("mu", "R0", "l0", "m"))
     M_S, M_P, h_S = scalar(p["M_S"]), scalar(p["M_P"]), scalar(p["h_S"])
-    IS = [scalar(p[f"I_S_{a}"]) for a in "xyz"]
     IP = [scalar(p[f"I_P_{a}"]) for a in "xyz"]
     link_stiffness = torch.cat([(c + k1)[:, None], c[:, None].expand(B, n)], dim=1)  # N/m, incl. k1
     idx = torch.arange(1, n + 2, dtype=torch.float64, device=ref.device)
     top = -h_S  # offset of the station attachment
     rho_att = _col(top) - idx * _col(l0)  # unstretched node offsets: particles 1..n, payload attachment
     rho_att = rho_att.to(c.dtype).expand(B, n + 1)
-    if isinstance(mu / R0**3, float):
-        omega2 = torch.full((B,), mu / R0**3, dtype=c.dtype, device=ref.device)  # w_e^2, 1/s^2
+    mu_R0_3, mu_R0_2, F2S = scalar(p["mu_R0_3"]), scalar(p["mu_R0_2"]), scalar(p["F2S"])
+    if isinstance(mu_R0_3, float):
+        omega2 = torch.full((B,), mu_R0_3, dtype=c.dtype, device=ref.device)  # w_e^2, 1/s^2
     else:
-        omega2 = torch.as_tensor(mu / R0**3, device=ref.device).to(c.dtype).expand(B)
+        omega2 = mu_R0_3.to(c.dtype).expand(B)
     for _ in range(EQUILIBRIUM_SWEEPS):
         r_part = _col(R0) + rho_att[:, :n]
         rP = R0 + rho_att[:, n] - a_P
-        g_part = _col(mu) / (r_part * r_part) - omega2[:, None] * r_part  # inward excess (m/s^2)
-        F2P = -1.5 * mu * (IP[1] + IP[2] - 2.0 * IP[0]) / rP**4  # radial, outward positive
-        T_n = M_P * (mu / (rP * rP) - omega2 * rP) - F2P
+        # a constant over a tensor as torch computes a number over one, 1 / tensor times the
+        # number, so that members with their own constants are computed as their own models
+        g_part = torch.reciprocal(r_part * r_part) * _col(mu) - omega2[:, None] * r_part  # inward excess (m/s^2)
+        F2P = torch.reciprocal(rP**4) * (-1.5 * mu * (IP[1] + IP[2] - 2.0 * IP[0]))  # radial, outward positive
+        T_n = M_P * (torch.reciprocal(rP * rP) * mu - omega2 * rP) - F2P
         # T_{i-1} = T_i + m g_i: reversed cumulative sum
         weight_below = torch.flip(torch.cumsum(torch.flip(_col(m) * g_part, [1]), 1), [1])
         T = torch.cat([T_n[:, None] + weight_below, T_n[:, None]], dim=1)  # links 0..n
-        F2S = -1.5 * mu * (IS[1] + IS[2] - 2.0 * IS[0]) / R0**4
-        omega2 = (mu / R0**2 + (T[:, 0] - F2S) / M_S) / R0
+        omega2 = (mu_R0_2 + (T[:, 0] - F2S) / M_S) / R0
         stretch = T / link_stiffness
         rho_att = _col(top) - torch.cumsum(_col(l0) + stretch, dim=1)
     rho = torch.cat([torch.zeros_like(rho_att[:, :1]), rho_att[:, :n], (rho_att[:, n] - a_P)[:, None]], dim=1)
@@ -134,6 +122,7 @@ def start_state(
     out_of_plane=0.0,
     longitudinal=0.0,
     payload_spin: Sequence = (0.0, 0.0, 0.0),
+    scaled: bool = False,
 ) -> torch.Tensor:
     """The equilibrium moved by the scenario's offsets, filter states zero, ``(B, n_state)``.
 
@@ -144,6 +133,8 @@ def start_state(
         longitudinal: payload displacement along the tether (m): a number, or a tensor ``()`` /
             ``(B,)`` (per design, e.g. scaled with EA).
         payload_spin: extra payload body angular velocity (rad/s), three numbers or ``(B,)``.
+        scaled: ``longitudinal`` is a function of the design (a tensor scaled with EA), not a
+            constant of the scenario.
     """
     eq = equilibrium(system, p)
     rho, omega_e = eq["rho"], eq["w"]
@@ -170,7 +161,10 @@ def start_state(
     s_att = (-h_S) - eq["attach_P"]
     if torch.is_tensor(longitudinal) and longitudinal.ndim == 1:  # per design (B,)
         longitudinal = longitudinal[:, None]
-    s = s * (1.0 + longitudinal / s_att[:, None])
+    if scaled:
+        s = s * (1.0 + longitudinal / s_att[:, None])
+    else:  # a constant over a tensor as torch computes a number over one (see equilibrium)
+        s = s * (1.0 + torch.reciprocal(s_att[:, None]) * longitudinal)
     if isinstance(h_S, float):
         base = torch.tensor([-h_S, 0.0, 0.0], dtype=torch.float64, device=dev)
     else:

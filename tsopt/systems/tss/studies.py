@@ -26,6 +26,7 @@ from hydra.utils import instantiate
 from tsopt.integrate import Solver, simulate
 from tsopt.params import design_parameters
 from tsopt.studies.plots import plt, save
+from tsopt.studies.tracking.records import write_atomic
 from tsopt.systems.tss.linear import (
     MODE_KEYS,
     TABLE1_MODI,
@@ -35,7 +36,6 @@ from tsopt.systems.tss.linear import (
     modes,
 )
 from tsopt.systems.tss.model import TetheredSatelliteSystem
-from tsopt.studies.tracking.records import write_atomic
 
 log = logging.getLogger("tsopt")
 

@@ -245,18 +245,15 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ne, ys):
 
 
 
-@numba.njit(cache=True, parallel=True)
-def solve_batch(Y0, P, PV, t_eval, rtol, atol, max_steps, deadline, ne):
-    """Every member its own solo solve, members spread over numba's threads."""
-    B, m = Y0.shape
-    out = np.empty((B, t_eval.shape[0], m))
-    status = np.empty(B, dtype=np.int64)
-    nfev = np.empty(B, dtype=np.int64)
-    steps = np.empty(B, dtype=np.int64)
-    for b in numba.prange(B):
+@numba.njit(cache=True, nogil=True)
+def solve_range(Y0, P, PV, t_eval, rtol, atol, max_steps, deadline, ne, lo, hi, out, status, nfev, steps):
+    """Members lo..hi-1, each its own solo solve, into ``out``, ``status``, ``nfev``, ``steps``.
+
+    Without the GIL, so that threads solve disjoint ranges of one batch at once
+    (:mod:`tsopt.integrate.backends.numba.dop853`); numba's own ``prange`` would cost ~9 s more
+    compilation per kernel (its parfors pass) for the same work."""
+    for b in range(lo, hi):
         st, nf, ns = solve(Y0[b], P[b], PV[b], t_eval, rtol, atol, max_steps, deadline, ne, out[b])
         status[b] = st
         nfev[b] = nf
         steps[b] = ns
-    return out, status, nfev, steps
-

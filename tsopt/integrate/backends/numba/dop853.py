@@ -38,6 +38,9 @@ member with a status, never a hang or an exception.
 
 from __future__ import annotations
 
+import functools
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import torch
 
@@ -100,6 +103,32 @@ def join_directions(out: np.ndarray, status: np.ndarray, B: int, h: int, n: int,
     return joined, first
 
 
+@functools.cache
+def _pool(threads: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=threads, thread_name_prefix="tsopt-dop853")
+
+
+def solve_batch(module, Y0, P, PV, t_eval, rtol, atol, max_steps, deadline, ne, threads: int):
+    """Every member of ``Y0`` ``(B, m)`` its own solo solve by the kernel ``module``'s
+    ``solve_range``, the members in chunks over ``threads`` threads (the kernel runs without the
+    GIL); returns the outputs ``(B, T, m)`` and per member the status, evaluations and steps."""
+    B, m = Y0.shape
+    out = np.empty((B, t_eval.shape[0], m))
+    status, nfev, steps = (np.empty(B, dtype=np.int64) for _ in range(3))
+    args = (Y0, P, PV, t_eval, rtol, atol, max_steps, deadline, ne)
+    if threads <= 1 or B == 1:
+        module.solve_range(*args, 0, B, out, status, nfev, steps)
+        return out, status, nfev, steps
+    # a few chunks per thread: members differ in cost (a failing one stops early), so a thread that
+    # finishes takes the next chunk
+    size = max(1, -(-B // (4 * threads)))
+    jobs = [_pool(threads).submit(module.solve_range, *args, lo, min(B, lo + size), out, status, nfev, steps)
+            for lo in range(0, B, size)]
+    for job in jobs:
+        job.result()
+    return out, status, nfev, steps
+
+
 class NumbaDOP853(AbstractBackend):
     """The compiled DOP853 of one traced model (values, forward and second-order tangents).
 
@@ -115,6 +144,10 @@ class NumbaDOP853(AbstractBackend):
     def __init__(self, solver, traced: TracedModel, note: str = "") -> None:
         super().__init__(solver, note)
         self.traced = traced
+
+    @property
+    def threads(self) -> int:
+        return self.solver.threads or kernels.numba_threads()
 
     def _tangent_mode(self, task: Task, one_direction: bool) -> tuple[str, str]:
         """The kernel mode of a forward task and the path's name for its tangents."""
@@ -140,7 +173,7 @@ class NumbaDOP853(AbstractBackend):
                                       dtype=np.float64)
             groups = 1
             if not solver.control_tangents:
-                groups = direction_groups(B, h, kernels.numba_threads(), solver.split_directions)
+                groups = direction_groups(B, h, self.threads, solver.split_directions)
             if groups > 1:  # idle threads: the directions in groups, one thread each (bit for bit the same)
                 Y0, P = split_directions(Y0, P, traced.n, traced.nf, groups)
                 PV = np.ascontiguousarray(np.repeat(PV, groups, axis=0))
@@ -159,8 +192,9 @@ class NumbaDOP853(AbstractBackend):
         module = kernels.load(traced, mode)
         # the components the error norm controls: all, or the values [x, q] only
         ne = Y0.shape[1] if solver.control_tangents else traced.n + traced.nf
-        out, status, nfev, _ = module.solve_batch(
-            Y0, P, PV, t_np, float(solver.rtol), float(solver.atol), int(solver.max_steps), task.budget.deadline, ne,
+        out, status, nfev, steps = solve_batch(
+            module, Y0, P, PV, t_np, float(solver.rtol), float(solver.atol), int(solver.max_steps), task.budget.deadline,
+            ne, self.threads,
         )
         if groups > 1:
             out, status = join_directions(out, status, B, task.h, traced.n, traced.nf, groups)
@@ -169,4 +203,4 @@ class NumbaDOP853(AbstractBackend):
                    for st in status]
         sol = torch.from_numpy(np.ascontiguousarray(out.transpose(1, 0, 2))).to(task.s0.device)
         path = SolvePath("numba", "dop853", "DOP853", "", tangents, solver.rtol, solver.atol, note)
-        return Outcome(sol, reasons, path)
+        return Outcome(sol, reasons, path, {"steps": int(steps.sum()), "nfev": int(nfev.sum())})

@@ -194,7 +194,7 @@ class NumbaImplicit(AbstractBackend):
         P, PV = np.ascontiguousarray(P), np.ascontiguousarray(PV, dtype=np.float64)
         m = model(traced)
         t = task.t
-        outs, reasons = [], []
+        outs, reasons, stats = [], [], {}
         with single_blas_thread():
             for b in range(B):  # one deadline (task.budget) for the whole batch, as on the compiled DOP853
                 if task.kind == "forward":
@@ -207,7 +207,7 @@ class NumbaImplicit(AbstractBackend):
                         m.prepare(float(t[0]), Y0[b, : m.m1], prows[0])
                 member = _Member(m, np.ascontiguousarray(prows), PV[b], h, task.counter)
                 sol, reason = solve_members(member, torch.from_numpy(Y0[b : b + 1]), t, solver, task.budget,
-                                            jac=member.jac if m.color is not None else None)
+                                            jac=member.jac if m.color is not None else None, stats=stats)
                 if sol is None:
                     sol = torch.full((len(t), 1, Y0.shape[1]), float("nan"), dtype=torch.float64)
                 outs.append(sol[:, 0])
@@ -215,4 +215,4 @@ class NumbaImplicit(AbstractBackend):
         out = torch.stack(outs, dim=1).to(task.s0.device)
         path = SolvePath("numba", "implicit", solver.method, "", "jvp" if task.kind == "forward" else "", solver.rtol,
                          solver.atol, self.note)
-        return Outcome(out, reasons, path)
+        return Outcome(out, reasons, path, stats)

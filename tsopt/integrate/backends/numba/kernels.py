@@ -84,7 +84,7 @@ def cache_dir() -> Path:
     return Path(base) / "tsopt" / "kernels"
 
 
-def _writable(directory: Path) -> Path:
+def usable_directory(directory: Path) -> Path:
     """``directory``, created; a per-user temporary one where it cannot be written (a
     read-only home on a cluster node): the kernels then compile once per machine and boot."""
     try:
@@ -141,7 +141,7 @@ def _import(source: str):
     """Import ``source`` as the module ``tsopt_kernel_<digest>``, written to the kernel cache
     first where it is not there yet."""
     name = "tsopt_kernel_" + hashlib.sha1(source.encode()).hexdigest()[:16]
-    path = _writable(cache_dir()) / f"{name}.py"
+    path = usable_directory(cache_dir()) / f"{name}.py"
     if not path.exists() or path.read_text() != source:
         _write_atomic(path, source)
     spec = importlib.util.spec_from_file_location(name, path)
