@@ -198,6 +198,9 @@ class SolverConf:
     max_wall_s: Optional[float] = _SOLVER["max_wall_s"]
     compile: bool = _SOLVER["compile"]  # torchdiffeq adaptive RK: each step one torch.compile'd graph
     control_tangents: bool = _SOLVER["control_tangents"]  # compiled forward sensitivities: tangents in the error norm
+    tangents: str = _SOLVER["tangents"]  # compiled forward tangents: symbolic (generated jvp/dual) | complex (complex step)
+    split_directions: bool = _SOLVER["split_directions"]  # control_tangents=false: directions over idle threads
+    threads: Optional[int] = _SOLVER["threads"]  # compiled DOP853: threads a batch is spread over (null: numba's)
 
 
 @dataclass
@@ -288,13 +291,13 @@ def register_configs() -> None:
     cs.store(group="benchmark", name="benchmark_schema", node=BenchmarkConf)
     cs.store(group="tracking", name="none_schema", node=NoTrackingConf)
     cs.store(group="tracking", name="mlflow_schema", node=MLflowConf)
-    # tethered satellite system (issue 3); schemas defined below
+    # tethered satellite system; schemas defined below
     cs.store(group="system", name="tss_schema", node=TSSSystemConf(name="tss", model=TSSConf(), criterion=TSSEnergyConf()))
     cs.store(group="system", name="tss_attitude_schema",
              node=TSSSystemConf(name="tss", model=TSSConf(), criterion=TSSAttitudeConf()))
     # tuned mass damper; schemas defined below
     cs.store(group="system", name="tmd_schema", node=SystemConf(name="tmd", model=TMDConf(), criterion=SquaredStateConf(state="x1")))
-    # multi-criteria (issue 12, item 2); schemas defined at the end of this file
+    # multi-criteria; schemas defined at the end of this file
     cs.store(group="system", name="pendulum_effort_schema",
              node=SystemConf(model=PendulumConf(), criterion=MultiCriteriaConf(criteria=[SquaredStateConf(), SlidingModeEffortConf()])))
     cs.store(group="optimizer", name="lexicographic_schema", node=LexicographicConf)
@@ -396,7 +399,7 @@ class TMDConf:
     t_end: float = _TMD["t_end"]  # s
 
 
-# -- multi-criteria (issue 12, item 2) -----------------------------------------------------------
+# -- multi-criteria -------------------------------------------------------------------------------------------
 
 from tsopt.criteria import SlidingModeEffort  # noqa: E402
 from tsopt.optim.multicriteria import Lexicographic  # noqa: E402

@@ -1,5 +1,5 @@
 # @package _global_
-# Deterministic against stochastic optimizers (issue 12, item 7): every optimizer on the three
+# Deterministic against stochastic optimizers: every optimizer on the three
 # concepts of one system from one random start per seed. `tsopt -m experiment=optimizer_study`
 # sweeps system x optimizer x seed (the sweeper params below; narrow them on the command line,
 # e.g. system=tmd start.seed=1,2). experiments/optimizers/analyze.py turns the sweep directory

@@ -1,5 +1,5 @@
 # @package _global_
-# Tethered satellite system: deorbit (issue 3). tsopt experiment=tss_deorbit [system.n=50]
+# Tethered satellite system: deorbit. tsopt experiment=tss_deorbit [system.n=50]
 defaults:
   - override /system: tss_deorbit
 

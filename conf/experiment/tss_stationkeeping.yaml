@@ -1,5 +1,5 @@
 # @package _global_
-# Tethered satellite system: stationkeeping (issue 3). tsopt experiment=tss_stationkeeping [system.n=50]
+# Tethered satellite system: stationkeeping. tsopt experiment=tss_stationkeeping [system.n=50]
 defaults:
   - override /system: tss_stationkeeping
 

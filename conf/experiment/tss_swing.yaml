@@ -1,5 +1,5 @@
 # @package _global_
-# Tethered satellite system: swing (issue 3). tsopt experiment=tss_swing [system.n=50]
+# Tethered satellite system: swing. tsopt experiment=tss_swing [system.n=50]
 defaults:
   - override /system: tss_swing
 

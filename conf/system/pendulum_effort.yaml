@@ -1,4 +1,4 @@
-# The elastic pendulum with two criteria (paper section 2.1, issue 12 item 2): psi_1 = int theta^2
+# The elastic pendulum with two criteria (paper section 2.1): psi_1 = int theta^2
 # dt (eq. 43) and the control effort psi_2 = int u''^2 dt of the suspension law u'' = -k theta
 # theta' (eq. 34), both integrated in one simulation and scalarized by
 #   system.criterion.scalarization=weighted_sum   (weights)

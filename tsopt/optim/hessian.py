@@ -28,7 +28,7 @@ import torch
 
 from tsopt.criteria import AbstractCriterion, NonSmoothCriterion, UntilEvent
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.integrate import Solver, simulate
+from tsopt.integrate import SolvePath, Solver, simulate
 from tsopt.integrate.backends import TraceError, traced
 from tsopt.integrate.sensitivities import solve_second_order
 from tsopt.optim.gradients import full_params, value_and_grad
@@ -47,6 +47,7 @@ class HessianVectorProducts:
         hv: ``(k, h)`` the products, d/du (d psi / du . v_b) at ``u_b`` (NaN where failed).
         failed: ``(k,)`` bool. reasons: per member, ``""`` where it succeeded.
         n_simulations: batch members simulated (``2 k`` for ``fd``).
+        path: what the solve ran.
     """
 
     psi: np.ndarray
@@ -55,6 +56,7 @@ class HessianVectorProducts:
     failed: np.ndarray
     reasons: list[str]
     n_simulations: int
+    path: SolvePath | None = None
 
 
 def check_hessian(method: str, solver: Solver) -> None:
@@ -163,7 +165,7 @@ def _fd(system, criterion, space, U, V, solver, step) -> HessianVectorProducts:
     failed = ev.failed[:k] | ev.failed[k : 2 * k] | ev.failed[2 * k :]
     reasons = [r or ("a finite-difference neighbour failed" if f else "") for r, f in zip(ev.reasons[:k], failed)]
     hv = np.where(failed[:, None], np.nan, hv)
-    return HessianVectorProducts(ev.psi[:k], g[:k], hv, failed, reasons, 3 * k)
+    return HessianVectorProducts(ev.psi[:k], g[:k], hv, failed, reasons, 3 * k, ev.path)
 
 
 # -- reverse over reverse ----------------------------------------------------------------------
@@ -176,13 +178,13 @@ def _reverse(system, criterion, space, U, V, solver) -> HessianVectorProducts:
     k, h = U.shape
     if not bool(ok.any()):
         nan = np.full((k, h), np.nan)
-        return HessianVectorProducts(tr.psi.detach().numpy(), nan, nan, tr.failed.numpy(), tr.reasons, k)
+        return HessianVectorProducts(tr.psi.detach().numpy(), nan, nan, tr.failed.numpy(), tr.reasons, k, tr.path)
     (g,) = torch.autograd.grad(tr.psi[ok].sum(), ut, create_graph=True)
     # members are independent, so one backward of sum_b g_b . v_b gives every H_b v_b
     (hv,) = torch.autograd.grad((g * torch.as_tensor(V)).sum(), ut, allow_unused=True, materialize_grads=True)
     failed = tr.failed.numpy()
     hv = np.where(failed[:, None], np.nan, hv.detach().numpy())
-    return HessianVectorProducts(tr.psi.detach().numpy(), g.detach().numpy(), hv, failed, tr.reasons, k)
+    return HessianVectorProducts(tr.psi.detach().numpy(), g.detach().numpy(), hv, failed, tr.reasons, k, tr.path)
 
 
 # -- directional second-order forward sensitivities ---------------------------------------------
@@ -194,4 +196,4 @@ def _second_order(system, criterion, space, U, V, solver) -> HessianVectorProduc
                          f"criterion; {type(criterion).__name__} is not one (a final condition, or no derivative): "
                          "use method='fd' (central differences of its gradients)")
     out = solve_second_order(system, criterion, lambda u: full_params(space, u), U, V, solver)
-    return HessianVectorProducts(out.psi, out.grad, out.hv, out.failed, out.reasons, len(U))
+    return HessianVectorProducts(out.psi, out.grad, out.hv, out.failed, out.reasons, len(U), out.path)

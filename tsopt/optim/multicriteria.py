@@ -123,7 +123,17 @@ def _transfer(inner: DesignProblem, owner: DesignProblem) -> None:
     owner.n_failed += inner.n_failed
     for r, k in inner.failure_reasons.items():
         owner.failure_reasons[r] = owner.failure_reasons.get(r, 0) + k
+    owner.load_counters({**owner.counters(), "paths": _merged_paths(owner.paths(), inner.paths())})
     inner.reset_counters()
+
+
+def _merged_paths(a: list[dict], b: list[dict]) -> list[dict]:
+    """Two problems' path records as one (solves of the same path added)."""
+    out: dict[tuple, dict] = {}
+    for entry in (*a, *b):
+        key = tuple(sorted((k, v) for k, v in entry.items() if k != "solves"))
+        out.setdefault(key, {**entry, "solves": 0})["solves"] += entry["solves"]
+    return list(out.values())
 
 
 class CriterionBounds(ConstraintSet):

@@ -117,7 +117,7 @@ class AbstractOptimizer(abc.ABC):
             n_gradients=problem.n_gradients, wall_s=time.perf_counter() - t0, stop_reason=stop,
             feasible=_feasible(x, float(psi), problem), history=history, n_failed=problem.n_failed,
             failure_reasons=dict(problem.failure_reasons), seed=seed, max_violation=problem.constraints.violation(x),
-            n_hessp=problem.n_hessp,
+            n_hessp=problem.n_hessp, paths=problem.paths(),
         )
 
 

@@ -11,7 +11,7 @@ import torch
 
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
-from tsopt.integrate import Solver, simulate
+from tsopt.integrate import SolvePath, Solver, simulate
 from tsopt.optim.constraints import ConstraintSet, as_constraints
 from tsopt.optim.gradients import Evaluation, check_sensitivity, full_params, value_and_grad
 from tsopt.optim.hessian import hessian_vector_product
@@ -77,12 +77,17 @@ class DesignProblem:
 
     def counters(self) -> dict:
         return {"n_simulations": self.n_simulations, "n_gradients": self.n_gradients, "n_failed": self.n_failed,
-                "failure_reasons": dict(self.failure_reasons), "n_hessp": self.n_hessp}
+                "failure_reasons": dict(self.failure_reasons), "n_hessp": self.n_hessp, "paths": self.paths()}
 
     def load_counters(self, c: dict) -> None:
         self.n_simulations, self.n_gradients, self.n_failed = c["n_simulations"], c["n_gradients"], c["n_failed"]
         self.failure_reasons = dict(c["failure_reasons"])
         self.n_hessp = int(c.get("n_hessp", 0))
+        self._paths = {}
+        for entry in c.get("paths", []):
+            entry = dict(entry)
+            solves = int(entry.pop("solves"))
+            self._paths[tuple(sorted(entry.items()))] = solves
 
     def reset_counters(self) -> None:
         self.n_simulations = 0
@@ -90,12 +95,21 @@ class DesignProblem:
         self.n_failed = 0
         self.failure_reasons: dict[str, int] = {}
         self.n_hessp = 0  # Hessian-vector products (hessp)
+        self._paths: dict[tuple, int] = {}  # what the solves ran: {path items: solves}
+
+    def paths(self) -> list[dict]:
+        """What this problem's solves ran (:class:`tsopt.integrate.SolvePath`: backend, kernel,
+        tangents, method, gradient, tolerances), each with its number of solves, in order of first use."""
+        return [{**dict(key), "solves": n} for key, n in self._paths.items()]
 
     @property
     def dim(self) -> int:
         return self.space.dim
 
-    def _account(self, failed: np.ndarray, reasons: Sequence[str], n_sim: int) -> None:
+    def _account(self, failed: np.ndarray, reasons: Sequence[str], n_sim: int, path: SolvePath | None = None) -> None:
+        if path is not None:
+            key = tuple(sorted(path.to_dict().items()))
+            self._paths[key] = self._paths.get(key, 0) + 1
         self.n_simulations += n_sim
         self.n_failed += int(np.sum(failed))
         for r, f in zip(reasons, failed):
@@ -113,7 +127,7 @@ class DesignProblem:
             self.system, self.gradient_criterion, self.space, np.asarray(u, dtype=float), self.solver,
             self.sensitivity, self.fd_step,
         )
-        self._account(ev.failed, ev.reasons, ev.n_simulations)
+        self._account(ev.failed, ev.reasons, ev.n_simulations, ev.path)
         self.n_gradients += 1
         if ev.failed[0]:
             return self.failure_penalty, np.zeros(self.dim)
@@ -122,7 +136,7 @@ class DesignProblem:
     def evaluate_with_grad(self, U) -> Evaluation:
         """Values and gradients of a batch of designs (e.g. multi-start) in one solve."""
         ev = value_and_grad(self.system, self.gradient_criterion, self.space, U, self.solver, self.sensitivity, self.fd_step)
-        self._account(ev.failed, ev.reasons, ev.n_simulations)
+        self._account(ev.failed, ev.reasons, ev.n_simulations, ev.path)
         self.n_gradients += len(ev.psi)
         return ev
 
@@ -135,7 +149,7 @@ class DesignProblem:
         V = np.asarray(V, dtype=float)
         hv = hessian_vector_product(self.system, self.gradient_criterion, self.space, np.asarray(u, dtype=float),
                                     np.atleast_2d(V), self.solver, method)
-        self._account(hv.failed, hv.reasons, hv.n_simulations)
+        self._account(hv.failed, hv.reasons, hv.n_simulations, hv.path)
         self.n_hessp += len(hv.hv)
         out = np.where(hv.failed[:, None], 0.0, hv.hv)
         return out[0] if V.ndim == 1 else out
@@ -190,7 +204,7 @@ def evaluate_many(problems: Sequence[DesignProblem], Us: Sequence) -> list[np.nd
     out, i = [], 0
     for pr, n in zip(problems, sizes):
         f = failed[i : i + n]
-        pr._account(f, tr.reasons[i : i + n], n)
+        pr._account(f, tr.reasons[i : i + n], n, tr.path)
         out.append(np.where(f, pr.failure_penalty, psi[i : i + n]))
         i += n
     return out

@@ -30,6 +30,8 @@ class OptimizationResult:
         history: per iteration ``{"iteration", "n_simulations", "psi_best"}``.
         x_start: the scaled start (free parameters only), set by a study.
         n_hessp: Hessian-vector products (``optimizer=newton``; 0 for the others).
+        paths: what the run's solves ran, each path (backend, kernel, tangents, method, gradient,
+            tolerances; :class:`tsopt.integrate.SolvePath`) with its number of solves.
     """
 
     concept: str
@@ -54,6 +56,7 @@ class OptimizationResult:
     seed: int | None = None
     x_start: list[float] | None = None
     n_hessp: int = 0
+    paths: list[dict] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         def clean(v):

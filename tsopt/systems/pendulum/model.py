@@ -52,7 +52,7 @@ class ElasticPendulum(AbstractStandardFormSystem):
 
         c dr^2 / 2 - a dr + a r_eq + (m g)^2 / (2 c) - W_ini = 0.
 
-    ``W_ini_reading="above_equilibrium"`` (this code's reading before issue 7) measures the
+    ``W_ini_reading="above_equilibrium"`` (this code's earlier reading) measures the
     spring energy from the equilibrium as well, ``W_ini = V(r0, theta0) - V(r_eq, 0)`` with
     ``V(r, theta) = -m g r cos(theta) + c (r - l0)^2 / 2``: the same quadratic without the
     spring energy stored at the equilibrium, ``(m g)^2 / (2 c)``. That term depends on the

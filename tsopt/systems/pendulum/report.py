@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tsopt.params import design_parameters
 from tsopt.studies.plots import plot_convergence
 from tsopt.studies.report import StudyReport, best_per_concept
 from tsopt.systems.pendulum.model import TABLE4
@@ -23,7 +24,7 @@ class PendulumReport(StudyReport):
         return {concept: dict(design) for concept, design in TABLE4.items()}
 
     def figures(self, out: Path, system, t: np.ndarray, x: np.ndarray, labels: Sequence[str], runs: Sequence[Mapping]) -> None:
-        nominal = {k: float(v.detach().reshape(-1)[0]) for k, v in system.values().items()}
+        nominal = {k: float(v.detach().reshape(-1)[0]) for k, v in design_parameters(system).items()}
         psi0 = runs[0]["psi_initial"] if runs else float("nan")
         plot_pendulum(
             t, x[:, 0],

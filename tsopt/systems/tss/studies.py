@@ -74,7 +74,7 @@ def _available_bytes() -> int:
 
 def check_memory(system: TetheredSatelliteSystem, what: str, nbytes: float) -> None:
     """Refuse, with the estimate, work that cannot fit in memory, before allocating any of it
-    (issue 10: ``system.n=100000`` failed only when the allocator did)."""
+    (``system.n=100000`` would otherwise fail only when the allocator does)."""
     avail = _available_bytes()
     if nbytes > 0.8 * avail:
         raise ValueError(
@@ -231,13 +231,14 @@ def _record_base(cfg, system, solver, tr, wall) -> dict:
         "n": system.n,
         "omega_orbit": None,
         "solver": {"backend": solver.backend, "method": solver.method, "rtol": solver.rtol, "atol": solver.atol},
+        "path": tr.path.to_dict(),  # what the main simulation ran
         "t_end": float(tr.t[-1]),
         "wall_s": wall,
         "nfev": tr.nfev,
         "failed": bool(tr.failed.any()),
         "n_failed": int(tr.failed.sum()),  # failed simulations (tsopt-gather counts them)
         "reasons": [r for r in tr.reasons if r],
-        "params": {name: float(v.detach().reshape(-1)[0]) for name, v in system.values().items()},
+        "params": {name: float(v.detach().reshape(-1)[0]) for name, v in design_parameters(system).items()},
         "slack": slack_summary(system, tr),
     }
 
@@ -245,7 +246,7 @@ def _record_base(cfg, system, solver, tr, wall) -> dict:
 def slack_summary(system, tr) -> dict:
     """Whether the tether went slack (a link shorter than its unstretched length l0) along the
     trajectory: with ``slack=False`` (the paper's bilateral spring) such a link pushes, which a
-    real tether cannot, so a record says so (issue 10)."""
+    real tether cannot, so a record says so."""
     x = tr.x[:, 0]
     if not bool(torch.isfinite(x).all()):
         return {"model": "slack" if system.slack else "bilateral", "evaluated": False}
