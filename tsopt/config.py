@@ -13,7 +13,7 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 
 from tsopt.integrate.solver import Solver
-from tsopt.optim.optimizers import CMAES, LBFGSB, SLSQP, DifferentialEvolution, DualAnnealing, MultiStartLBFGSB, TrustConstr, TrustNewton
+from tsopt.optim import CMAES, LBFGSB, SLSQP, DifferentialEvolution, DualAnnealing, MultiStartLBFGSB, TrustConstr, TrustNewton
 from tsopt.systems.pendulum.model import TABLE3, ElasticPendulum
 from tsopt.systems.tmd.model import TunedMassDamper
 from tsopt.systems.tss import DEFAULTS as TSS_DEFAULTS
