@@ -4,6 +4,9 @@
   numbers reproducible and the suite fair on the 2-core CI machine).
 - ``@pytest.mark.slow``: skipped unless ``--runslow`` is given or the marker is selected
   explicitly with ``-m slow`` (e.g. ``pytest -m slow`` or ``pytest -m "slow or not slow"``).
+- ``core``: the tests of the modules in :data:`CORE` (the engine, gradients, optimizers, configs,
+  and the copies of third-party tables against upstream), which ``.ci/run`` also runs at the
+  declared minimum versions of the dependencies (``pytest -m core``).
 - Small fixtures used by several test files.
 """
 
@@ -23,13 +26,21 @@ def pytest_addoption(parser):
     )
 
 
+#: test modules whose tests are marked ``core``
+CORE = ("test_upstream_copies", "test_simulate", "test_compiled", "test_params", "test_optim", "test_config")
+
+
 def pytest_configure(config):
     config.addinivalue_line(
         "markers", "slow: long-running test (minutes); skipped unless --runslow or -m slow"
     )
+    config.addinivalue_line("markers", "core: run at the declared minimum dependency versions too (.ci/run)")
 
 
 def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.module.__name__.rsplit(".", 1)[-1] in CORE:
+            item.add_marker(pytest.mark.core)
     if config.getoption("--runslow"):
         return
     # An explicit marker expression that mentions "slow" (e.g. ``-m slow``) selects them.

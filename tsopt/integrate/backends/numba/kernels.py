@@ -19,16 +19,23 @@ methods (:mod:`tsopt.integrate.backends.numba.implicit`).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
-import importlib.util
+import logging
 import os
+import stat
 import sys
 import tempfile
 import threading
+import types
 from pathlib import Path
 
+import numpy as np
+
 from tsopt.integrate.trace import TracedModel
+
+log = logging.getLogger("tsopt")
 
 #: member status codes (as in the DOP853 template) and their reasons
 OK, INVALID, TOO_SMALL, BUDGET, NONFINITE, WALL = 0, 1, 2, 3, 4, 5
@@ -42,6 +49,7 @@ MODES = ("values", "complex", "symbolic", "dual", "second_order")
 _TEMPLATE = Path(__file__).with_name("_dop853_template.py")
 _MODULES: dict[tuple[str, str], object] = {}
 _LOCK = threading.Lock()
+_ANNOUNCED: set[Path] = set()  # fallback cache directories already announced
 
 #: the right-hand side of the second-order kernels, appended to the kernel template
 _SOFWD = '''
@@ -84,19 +92,61 @@ def cache_dir() -> Path:
     return Path(base) / "tsopt" / "kernels"
 
 
-def usable_directory(directory: Path) -> Path:
-    """``directory``, created; a per-user temporary one where it cannot be written (a
-    read-only home on a cluster node): the kernels then compile once per machine and boot."""
+def untrusted(directory: Path) -> str:
+    """Why tsopt must not load code or pickles from ``directory`` (``""``: it may): numba loads
+    its cached machine code from pickles there, so the directory (and its ``__pycache__``, where
+    the pickles are) must be a real directory owned by this user and writable by nobody else,
+    checked with ``lstat`` (a symbolic link is refused, not followed)."""
+    for d in (directory, directory / "__pycache__"):
+        try:
+            st = os.lstat(d)
+        except FileNotFoundError:
+            continue  # numba creates __pycache__ itself, with this user's umask
+        if stat.S_ISLNK(st.st_mode):
+            return f"{d} is a symbolic link"
+        if not stat.S_ISDIR(st.st_mode):
+            return f"{d} is not a directory"
+        if st.st_uid != os.getuid():
+            return f"{d} is owned by uid {st.st_uid}, not by this user (uid {os.getuid()})"
+        if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+            return f"{d} is writable by group or others (mode {stat.S_IMODE(st.st_mode):o})"
+    return ""
+
+
+def _writable(directory: Path) -> bool:
     try:
-        directory.mkdir(parents=True, exist_ok=True)
+        directory.mkdir(mode=0o700, parents=True, exist_ok=True)
         probe = directory / f".probe-{os.getpid()}"
         probe.write_text("")
         probe.unlink()
-        return directory
+        return True
     except OSError:
-        fallback = Path(tempfile.gettempdir()) / f"tsopt-kernels-{os.getuid()}"
-        fallback.mkdir(parents=True, exist_ok=True)
-        return fallback
+        return False
+
+
+def usable_directory(directory: Path) -> Path:
+    """``directory`` (created, 0700), where this user can write it and it is trusted
+    (:func:`untrusted`); else the per-user ``<tmp>/tsopt-kernels-<uid>`` (created 0700, trusted
+    likewise), else a fresh private temporary directory: the kernels then compile again in this
+    process. A fallback is announced once with the reason and the directory used."""
+    why = untrusted(directory) if _writable(directory) else f"{directory} cannot be created or written"
+    if not why:
+        return directory
+    fallback = Path(tempfile.gettempdir()) / f"tsopt-kernels-{os.getuid()}"
+    why_fallback = untrusted(fallback) if _writable(fallback) else f"{fallback} cannot be created or written"
+    if not why_fallback:
+        chosen = fallback
+    else:
+        why, chosen = f"{why}; {why_fallback}", _private_directory()
+    if chosen not in _ANNOUNCED:
+        _ANNOUNCED.add(chosen)
+        log.warning("kernel cache: %s; using %s", why, chosen)
+    return chosen
+
+
+@functools.cache
+def _private_directory() -> Path:
+    return Path(tempfile.mkdtemp(prefix="tsopt-kernels-"))  # 0700, new: nobody else's files
 
 
 @functools.cache
@@ -138,27 +188,85 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 def _import(source: str):
-    """Import ``source`` as the module ``tsopt_kernel_<digest>``, written to the kernel cache
-    first where it is not there yet."""
+    """Import ``source`` as the module ``tsopt_kernel_<digest>``. The module runs the source in
+    memory, never a file's contents (a file planted in the cache cannot run); the file written
+    into the kernel cache (:func:`usable_directory`) is what numba keys its disk cache of machine
+    code on, so a later process compiles nothing. A cached file that differs from the source
+    (corrupted) is rewritten, with a line naming it."""
     name = "tsopt_kernel_" + hashlib.sha1(source.encode()).hexdigest()[:16]
     path = usable_directory(cache_dir()) / f"{name}.py"
-    if not path.exists() or path.read_text() != source:
+    data = source.encode()
+    try:
+        on_disk = path.read_bytes()
+    except FileNotFoundError:
+        on_disk = None
+    if on_disk != data:
+        if on_disk is not None:
+            log.warning("kernel cache: %s does not hold its generated source (corrupted?); rewriting it", path)
         _write_atomic(path, source)
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
+    module = types.ModuleType(name)
+    module.__file__ = str(path)  # numba's cache locator and stamp read the source file's path and mtime
     sys.modules[name] = module  # numba's cache looks the module up by name
-    spec.loader.exec_module(module)
+    exec(compile(source, str(path), "exec"), module.__dict__)  # noqa: S102 - tsopt's own generated code
     return module
 
 
+def _evict(module) -> list[Path]:
+    """Remove the numba cache files of ``module`` (``__pycache__/<name>.*``); the removed paths."""
+    folder = Path(module.__file__).parent / "__pycache__"
+    removed = []
+    for f in folder.glob(module.__name__ + ".*"):
+        with contextlib.suppress(OSError):
+            f.unlink()
+            removed.append(f)
+    return removed
+
+
+def _warm(module, mode: str, width: int) -> None:
+    """Load (or compile) the module's machine code now, with inputs of the types the solves pass
+    (``width`` packed parameters, one tangent direction): a corrupted cache file fails here, where
+    :func:`load` repairs it, not in the middle of a study. With a step budget of 0 nothing is
+    integrated."""
+    m1 = module.N + module.NF
+    real, cplx = np.float64, np.complex128
+    P, m = {
+        "values": (np.zeros((1, width), dtype=real), m1),
+        "symbolic": (np.zeros((1, 2, width), dtype=real), 2 * m1),
+        "dual": (np.zeros((1, 2, width), dtype=real), 2 * m1),
+        "complex": (np.zeros((1, 1, width), dtype=cplx), 2 * m1),
+        "second_order": (np.zeros((1, 2, width + 1), dtype=cplx), 3 * m1),
+    }[mode]
+    PV, Y0, t = np.zeros((1, width)), np.ones((1, m)), np.array([0.0, 1.0])
+    out = np.empty((1, 2, m))
+    status, nfev, steps = (np.empty(1, dtype=np.int64) for _ in range(3))
+    with np.errstate(all="ignore"):
+        module.solve_range(Y0, P, PV, t, 1e-8, 1e-10, 0, 0.0, m, 0, 1, out, status, nfev, steps)
+        if mode == "symbolic":  # the implicit methods call these from Python
+            module.ext(0.0, Y0[0, :m1].copy(), PV[0].copy(), np.empty(m1))
+            module.valid(Y0[0, :m1].copy(), PV[0].copy())
+            module.jvp(0.0, Y0[0].copy(), P[0].copy(), np.empty(m))
+
+
 def load(traced: TracedModel, mode: str):
-    """The kernel module of ``traced`` in ``mode`` (its ``solve_batch``, ``ext``, ``valid`` and
+    """The kernel module of ``traced`` in ``mode`` (its ``solve_range``, ``ext``, ``valid`` and
     ``jvp``/``dual`` where generated): compiled once per model and machine (numba's disk
-    cache), loaded once per process; a later call costs one dictionary look-up."""
+    cache), loaded once per process; a later call costs one dictionary look-up. A cached
+    machine-code file that fails to load (corrupted, truncated) is removed and the kernel
+    compiled again, with a line naming the files."""
     key = (traced.digest, mode)
     with _LOCK:  # the first jvp_source adds the chain-rule factors to the trace's graph
         if key not in _MODULES:
-            _MODULES[key] = _import(module_source(traced, mode))
+            source = module_source(traced, mode)
+            module = _import(source)
+            try:
+                _warm(module, mode, len(traced.keys))
+            except Exception as err:  # whatever numba's loader raised on a bad file: repair, once
+                removed = _evict(module)
+                log.warning("kernel cache: %s could not be loaded (%s: %s); removed %s and compiling it again",
+                            module.__file__, type(err).__name__, err, [str(f) for f in removed] or "nothing")
+                module = _import(source)
+                _warm(module, mode, len(traced.keys))
+            _MODULES[key] = module
         return _MODULES[key]
 
 
