@@ -224,16 +224,16 @@ def test_cmaes_over_full_bounds_with_failing_designs(monkeypatch):
     criterion = tsopt.SquaredStateIntegral("theta")
     problem = tsopt.DesignProblem(system, criterion, tsopt.DesignSpace.for_concept(system, "global"), name="global")
     seen = []
-    from tsopt.optim import optimizers
+    from tsopt.optim import population
 
-    evaluate_many = optimizers.evaluate_many
+    evaluate_many = population.evaluate_many
 
     def spy(problems, Us):  # what CMA-ES is told
         out = evaluate_many(problems, Us)
         seen.extend(out)
         return out
 
-    monkeypatch.setattr(optimizers, "evaluate_many", spy)
+    monkeypatch.setattr(population, "evaluate_many", spy)
     res = tsopt.CMAES(sigma0=0.5, popsize=10, maxiter=6, seed=2).minimize(problem)
     values = np.concatenate(seen)
     assert np.isfinite(values).all(), "CMA-ES must never see NaN"

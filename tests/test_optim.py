@@ -22,6 +22,7 @@ from tsopt.optim import (
     minimize_lockstep,
     psi_at_many,
 )
+from tsopt.optim.registry import OPTIMIZERS
 from tsopt.params import DesignSpace
 from tsopt.systems.pendulum import ElasticPendulum
 
@@ -346,10 +347,14 @@ def _budgeted(name: str):
     return opt, ("n_gradients", 4 * (2 if name == "multistart" else 1), 0)  # multistart: per start
 
 
-@pytest.mark.parametrize("name", sorted(set(tsopt.optim.optimizers.OPTIMIZERS) - {"lexicographic"}))
+#: registered drivers of other optimizers rather than optimizers of one problem: lexicographic runs its
+#: stage optimizer on bounded problems of a multi-criterion (tested in tests/test_multicriteria.py)
+DRIVERS = ("lexicographic",)
+
+
+@pytest.mark.parametrize("name", [n for n in sorted(OPTIMIZERS) if n not in DRIVERS])
 def test_every_optimizer_stays_in_bounds_and_honours_its_budget(name):
-    """The issue's promise for every optimizer behind the config group (lexicographic is a driver of
-    stage optimizers on a multi-criterion, tested in tests/test_multicriteria.py)."""
+    """The issue's promise for every optimizer behind the config group (the DRIVERS aside)."""
     from test_constraints import SOLVER, TwoDecays
 
     system = TwoDecays()

@@ -23,7 +23,7 @@ from hydra import compose, initialize_config_module
 
 import tsopt
 from tsopt.config import register_configs
-from tsopt.optim import optimizers
+from tsopt.optim import population
 from tsopt.studies.run import run
 from tsopt.studies.rundir import RunDirError
 
@@ -198,7 +198,7 @@ class _Killed(BaseException):
 
 def _interrupted_cma_run(out: Path, monkeypatch, at: int = 5) -> None:
     """A CMA-ES run (checkpoint every 2 generations) that dies after generation ``at``."""
-    tell = optimizers.CMAESRun.tell
+    tell = population.CMAESRun.tell
 
     def dying(self, X, psi):
         tell(self, X, psi)
@@ -206,7 +206,7 @@ def _interrupted_cma_run(out: Path, monkeypatch, at: int = 5) -> None:
             raise _Killed()
 
     with monkeypatch.context() as m:
-        m.setattr(optimizers.CMAESRun, "tell", dying)
+        m.setattr(population.CMAESRun, "tell", dying)
         with pytest.raises(_Killed):
             run(_cfg(CMA), output_dir=out)
     assert len(_history(out)) == at + 1  # generations 0..at; the checkpoint holds 0..4

@@ -1,23 +1,11 @@
 """Design problems and the optimizers that solve them."""
 
-from tsopt.optim.optimizers import (
-    CMAES,
-    LBFGSB,
-    OPTIMIZERS,
-    SLSQP,
-    AbstractOptimizer,
-    CMAESRun,
-    DifferentialEvolution,
-    DualAnnealing,
-    MultiStartLBFGSB,
-    TrustConstr,
-    TrustNewton,
-    get_optimizer,
-    minimize_lockstep,
-    register_optimizer,
-)
+from tsopt.optim.base import AbstractOptimizer
+from tsopt.optim.population import CMAES, CMAESRun, DifferentialEvolution, DualAnnealing, minimize_lockstep
 from tsopt.optim.problem import DEFAULT_FAILURE_PENALTY, DesignProblem, evaluate_many, psi_at_many
+from tsopt.optim.registry import OPTIMIZERS, get_optimizer, register_optimizer
 from tsopt.optim.result import OptimizationResult
+from tsopt.optim.scipy_family import LBFGSB, SLSQP, MultiStartLBFGSB, TrustConstr, TrustNewton
 
 __all__ = [
     "AbstractOptimizer", "CMAES", "CMAESRun", "DEFAULT_FAILURE_PENALTY", "DesignProblem", "DifferentialEvolution",

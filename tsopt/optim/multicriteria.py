@@ -39,10 +39,13 @@ import torch
 from tsopt.criteria import AbstractCriterion, AbstractMultiCriterion, UntilEvent
 from tsopt.dynamics.base import AbstractSystem
 from tsopt.integrate import Solver, simulate
-from tsopt.optim import CMAES, SLSQP, AbstractOptimizer, DesignProblem, OptimizationResult, TrustConstr, register_optimizer
+from tsopt.optim.base import AbstractOptimizer
 from tsopt.optim.constraints import ConstraintSet
 from tsopt.optim.gradients import full_params
-from tsopt.optim.problem import merge_params
+from tsopt.optim.population import CMAES
+from tsopt.optim.problem import DesignProblem, merge_params
+from tsopt.optim.result import OptimizationResult
+from tsopt.optim.scipy_family import SLSQP, TrustConstr
 
 log = logging.getLogger("tsopt")
 
@@ -367,8 +370,6 @@ class Lexicographic(AbstractOptimizer):
         rec.max_violation = max(rec.max_violation, last.max_violation)
         return rec
 
-
-register_optimizer("lexicographic", Lexicographic)
 
 __all__ = ["BoundedProblem", "CriterionBounds", "Lexicographic", "criteria_at", "criteria_at_many", "criteria_vector",
            "epsilon_constraint"]
