@@ -31,6 +31,8 @@ from tsopt.optim.result import OptimizationResult
 log = logging.getLogger("tsopt")
 
 
+# -- CMA-ES ----------------------------------------------------------------------------------------
+
 @contextlib.contextmanager
 def _no_pycma_files():
     """pycma's augmented Lagrangian builds its file loggers on its first evaluation, whatever
@@ -47,8 +49,6 @@ def _no_pycma_files():
             with contextlib.suppress(OSError):  # not empty (someone else's files), or gone already
                 folder.rmdir()
 
-
-# -- CMA-ES ----------------------------------------------------------------------------------------
 
 @final
 class CMAES(AbstractOptimizer):
