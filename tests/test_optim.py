@@ -128,7 +128,7 @@ def _central_fd(pr, u, h=1e-4):
 def test_lbfgsb_stops_at_an_interior_optimum_with_a_small_gradient(system20):
     pr = problem(system20, "controller")
     res = LBFGSB().minimize(pr)
-    assert "PROJECTED GRADIENT" in res.stop_reason
+    assert "PROJECTED GRADIENT" in res.stop_reason.replace("_", " ")  # scipy < 1.12 writes NORM_OF_PROJECTED_GRADIENT
     assert 0.05 < res.x[0] < 0.95  # interior: the projected gradient is the gradient
     g = _central_fd(pr, np.asarray(res.x))
     g_start = _central_fd(pr, pr.space.start())

@@ -239,12 +239,17 @@ def _warm(module, mode: str, width: int) -> None:
     PV, Y0, t = np.zeros((1, width)), np.ones((1, m)), np.array([0.0, 1.0])
     out = np.empty((1, 2, m))
     status, nfev, steps = (np.empty(1, dtype=np.int64) for _ in range(3))
+    calls = [(module.solve_range, (Y0, P, PV, t, 1e-8, 1e-10, 0, 0.0, m, 0, 1, out, status, nfev, steps))]
+    if mode == "symbolic":  # the implicit methods call these from Python
+        calls += [(module.ext, (0.0, Y0[0, :m1].copy(), PV[0].copy(), np.empty(m1))),
+                  (module.valid, (Y0[0, :m1].copy(), PV[0].copy())),
+                  (module.jvp, (0.0, Y0[0].copy(), P[0].copy(), np.empty(m)))]
     with np.errstate(all="ignore"):
-        module.solve_range(Y0, P, PV, t, 1e-8, 1e-10, 0, 0.0, m, 0, 1, out, status, nfev, steps)
-        if mode == "symbolic":  # the implicit methods call these from Python
-            module.ext(0.0, Y0[0, :m1].copy(), PV[0].copy(), np.empty(m1))
-            module.valid(Y0[0, :m1].copy(), PV[0].copy())
-            module.jvp(0.0, Y0[0].copy(), P[0].copy(), np.empty(m))
+        for fn, args in calls:
+            try:
+                fn(*args)
+            except ArithmeticError:  # the dummy inputs divide by zero in the model: its code ran, so it loaded
+                pass
 
 
 def load(traced: TracedModel, mode: str):
