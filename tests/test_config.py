@@ -110,6 +110,64 @@ def test_wrong_type_is_an_error():
         compose("config", overrides=["solver.rtol=tight"])
 
 
+def test_config_module_names_no_system():
+    """tsopt/config.py imports the systems registry only; each system's schemas live in its package."""
+    import ast
+
+    tree = ast.parse((Path(tsopt.__file__).parent / "config.py").read_text())
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert "tsopt.systems" in imported
+    assert not [m for m in imported if m.startswith("tsopt.systems.")], imported
+
+
+def test_system_schemas_come_from_the_registry():
+    """Every ``system`` schema in the ConfigStore is one a system's ``schemas()`` lists, under
+    the name the YAML files' defaults lists use; each system's schema module is its own package's."""
+    import yaml
+    from hydra.core.config_store import ConfigStore
+
+    from tsopt.systems import SCHEMAS, SYSTEMS
+
+    assert set(SCHEMAS) == set(SYSTEMS)
+    listed = {}
+    for system, path in SCHEMAS.items():
+        assert path == f"tsopt.systems.{system}.config.schemas", path
+        for (group, name), node in get_method(path)().items():
+            assert name.endswith("_schema") and (group, name) not in listed, (system, group, name)
+            listed[(group, name)] = node
+    stored = {("system", name.removesuffix(".yaml")) for name in ConfigStore.instance().repo["system"]}
+    assert stored == set(listed)
+    used = set()
+    for path in (CONF / "system").glob("*.yaml"):
+        used |= {("system", e) for e in yaml.safe_load(path.read_text())["defaults"] if str(e).endswith("_schema")}
+    assert used <= stored, used - stored
+
+
+def test_a_registered_system_brings_its_schemas(monkeypatch):
+    """``register_system(..., schemas=path)``: register_configs stores what that function returns."""
+    from hydra.core.config_store import ConfigStore
+
+    from tsopt import systems
+
+    monkeypatch.setitem(systems.SYSTEMS, "extra", tsopt.TunedMassDamper)  # restored afterwards; SCHEMAS below
+    systems.register_system("extra", tsopt.TunedMassDamper, schemas=f"{__name__}._extra_schemas")
+    repo = ConfigStore.instance().repo["system"]
+    try:
+        register_configs()
+        assert repo["extra_test_schema.yaml"].node.model._target_ == "tsopt.TunedMassDamper"
+    finally:
+        repo.pop("extra_test_schema.yaml", None)
+        systems.SCHEMAS.pop("extra", None)
+
+
+def _extra_schemas():
+    from tsopt.config import SquaredStateConf, SystemConf
+    from tsopt.systems.tmd.config import TMDConf
+
+    return {("system", "extra_test_schema"): SystemConf(name="extra", model=TMDConf(), criterion=SquaredStateConf(state="x1"))}
+
+
 def test_no_public_name_shadows_a_submodule():
     # `from tsopt.x import x` in tsopt/__init__.py once made `tsopt.simulate` and `tsopt.gather`
     # functions that hid their modules (Hydra _target_ paths and `import tsopt.x as m` broke)

@@ -2,6 +2,13 @@
 
 Each YAML file in ``conf/`` starts from one of these schemas (``defaults: [<name>_schema]``),
 so a misspelled key is an error that names it instead of a silently ignored setting.
+
+This module holds the generic schemas (solver, optimizers, sensitivity, concept, generic and
+multi-criteria, tracking, the top-level config) and the pieces a system's schema is built
+from (:class:`SystemConf`, :class:`ParamConf`, :class:`DerivedParamConf`,
+:func:`constructor_defaults`). A system's own schemas live in its package
+(``tsopt/systems/<name>/config.py``); :func:`register_configs` stores those that the systems
+registry lists (``tsopt.systems.SCHEMAS``), without naming a system here.
 """
 
 from __future__ import annotations
@@ -11,28 +18,27 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
+from hydra.utils import get_method
 
+from tsopt.criteria import SlidingModeEffort
 from tsopt.integrate.solver import Solver
 from tsopt.optim import CMAES, LBFGSB, SLSQP, DifferentialEvolution, DualAnnealing, MultiStartLBFGSB, TrustConstr, TrustNewton
-from tsopt.systems.pendulum.model import TABLE3, ElasticPendulum
-from tsopt.systems.tmd.model import TunedMassDamper
-from tsopt.systems.tss import DEFAULTS as TSS_DEFAULTS
-from tsopt.systems.tss import TetheredSatelliteSystem, TSSAttitudeCriterion, TSSEnergyCriterion
+from tsopt.optim.multicriteria import Lexicographic
+from tsopt.systems import SCHEMAS
 
 
-def _defaults(cls) -> dict:
-    """The keyword defaults of ``cls``'s constructor: each default is stated once, in the model,
-    and the schemas below read it from there (so YAML, schema and API cannot disagree)."""
+def constructor_defaults(cls) -> dict:
+    """The keyword defaults of ``cls``'s constructor: each default is stated once, in the model
+    (optimizer, solver, criterion), and the schemas read it from there (so YAML, schema and API
+    cannot disagree)."""
     return {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items() if p.default is not p.empty}
 
 
-_PENDULUM = _defaults(ElasticPendulum)
-_TMD = _defaults(TunedMassDamper)
-_SOLVER = _defaults(Solver)
-_LBFGSB, _SLSQP, _CMAES = _defaults(LBFGSB), _defaults(SLSQP), _defaults(CMAES)
-_TRUST, _MULTI = _defaults(TrustConstr), _defaults(MultiStartLBFGSB)
-_DE, _DA = _defaults(DifferentialEvolution), _defaults(DualAnnealing)
-_NEWTON = _defaults(TrustNewton)
+_SOLVER = constructor_defaults(Solver)
+_LBFGSB, _SLSQP, _CMAES = constructor_defaults(LBFGSB), constructor_defaults(SLSQP), constructor_defaults(CMAES)
+_TRUST, _MULTI = constructor_defaults(TrustConstr), constructor_defaults(MultiStartLBFGSB)
+_DE, _DA = constructor_defaults(DifferentialEvolution), constructor_defaults(DualAnnealing)
+_NEWTON = constructor_defaults(TrustNewton)
 
 
 @dataclass
@@ -43,22 +49,12 @@ class ParamConf:
 
 
 @dataclass
-class PendulumConf:
-    """Schema of :class:`tsopt.ElasticPendulum`; defaults from its constructor and Table 3."""
+class DerivedParamConf:
+    """A design parameter whose ``null`` entries take the model's derived default."""
 
-    _target_: str = "tsopt.ElasticPendulum"
-    m: float = _PENDULUM["m"]  # kg
-    g: float = _PENDULUM["g"]  # m/s^2
-    theta0_deg: float = _PENDULUM["theta0_deg"]  # deg
-    r_eq: float = _PENDULUM["r_eq"]  # m
-    W_ini: float = _PENDULUM["W_ini"]  # N m
-    c: ParamConf = field(default_factory=lambda: ParamConf(**TABLE3["c"]))  # N/m
-    d: ParamConf = field(default_factory=lambda: ParamConf(**TABLE3["d"]))  # N s/m
-    k: ParamConf = field(default_factory=lambda: ParamConf(**TABLE3["k"]))  # m/(s rad^2)
-    r0_branch: str = _PENDULUM["r0_branch"]
-    W_ini_reading: str = _PENDULUM["W_ini_reading"]
-    t_end: float = _PENDULUM["t_end"]  # s
-    r_min: float = _PENDULUM["r_min"]  # m
+    value: Optional[float] = None
+    lower: Optional[float] = None
+    upper: Optional[float] = None
 
 
 @dataclass
@@ -70,6 +66,9 @@ class SquaredStateConf:
 
 @dataclass
 class SystemConf:
+    """The ``system`` group: a model, its criterion and report. A system's schemas fill it in
+    (``tsopt/systems/<name>/config.py``), or subclass it for keys of their own (the tether's ``system.n``)."""
+
     name: str = "pendulum"
     model: Any = None
     criterion: Any = None
@@ -273,10 +272,13 @@ class Config:
 
 
 def register_configs() -> None:
-    """Store the schemas (idempotent); called before Hydra composes."""
+    """Store the schemas (idempotent); called before Hydra composes.
+
+    The generic schemas, then every system's: each entry of ``tsopt.systems.SCHEMAS`` is the
+    dotted path of a function returning ``{(group, name): node}``.
+    """
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=Config)
-    cs.store(group="system", name="pendulum_schema", node=SystemConf(model=PendulumConf(), criterion=SquaredStateConf()))
     cs.store(group="concept", name="concept_schema", node=ConceptConf)
     cs.store(group="optimizer", name="lbfgsb_schema", node=LBFGSBConf)
     cs.store(group="optimizer", name="slsqp_schema", node=SLSQPConf)
@@ -291,121 +293,16 @@ def register_configs() -> None:
     cs.store(group="benchmark", name="benchmark_schema", node=BenchmarkConf)
     cs.store(group="tracking", name="none_schema", node=NoTrackingConf)
     cs.store(group="tracking", name="mlflow_schema", node=MLflowConf)
-    # tethered satellite system; schemas defined below
-    cs.store(group="system", name="tss_schema", node=TSSSystemConf(name="tss", model=TSSConf(), criterion=TSSEnergyConf()))
-    cs.store(group="system", name="tss_attitude_schema",
-             node=TSSSystemConf(name="tss", model=TSSConf(), criterion=TSSAttitudeConf()))
-    # tuned mass damper; schemas defined below
-    cs.store(group="system", name="tmd_schema", node=SystemConf(name="tmd", model=TMDConf(), criterion=SquaredStateConf(state="x1")))
-    # multi-criteria; schemas defined at the end of this file
-    cs.store(group="system", name="pendulum_effort_schema",
-             node=SystemConf(model=PendulumConf(), criterion=MultiCriteriaConf(criteria=[SquaredStateConf(), SlidingModeEffortConf()])))
     cs.store(group="optimizer", name="lexicographic_schema", node=LexicographicConf)
-
-
-_TSS = _defaults(TetheredSatelliteSystem)
-_TSS_ENERGY = _defaults(TSSEnergyCriterion)
-_TSS_ATTITUDE = _defaults(TSSAttitudeCriterion)
-
-
-@dataclass
-class TSSConf:
-    """Tethered satellite system, paper section 3 (tsopt.systems.tss.TetheredSatelliteSystem).
-
-    Every default is read from the model (its constructor and ``tsopt.systems.tss.DEFAULTS``), so
-    the schema and a model built from Python cannot disagree; ``conf/system/tss_*.yaml`` set the
-    scenarios' own values.
-    """
-
-    _target_: str = "tsopt.systems.tss.TetheredSatelliteSystem"
-    n: int = "${system.n}"  # type: ignore[assignment]  # particles: set by system.n
-    altitude: float = _TSS["altitude"]  # m
-    mu: float = _TSS["mu"]  # m^3/s^2
-    M_S: float = _TSS["M_S"]  # kg
-    I_S: list[float] = field(default_factory=lambda: list(_TSS["I_S"]))  # kg m^2, body x (radial), y, z
-    h_S: float = _TSS["h_S"]  # m, attachment below the station's centre of mass
-    M_P: float = _TSS["M_P"]  # kg
-    I_P: list[float] = field(default_factory=lambda: list(_TSS["I_P"]))  # kg m^2
-    L_T: float = _TSS["L_T"]  # m
-    rho_T: float = _TSS["rho_T"]  # kg/m
-    EA: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["EA"]))  # N
-    D: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["D"]))  # N s
-    a_P: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["a_P"]))  # m
-    control: str = _TSS["control"]  # none | longitudinal | lateral | nonlinear | sum
-    k1: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["k1"]))  # N/m
-    k2: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["k2"]))  # N s/m
-    k3: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["k3"]))  # N/rad
-    k4: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["k4"]))  # N s/rad
-    k5: ParamConf = field(default_factory=lambda: ParamConf(**TSS_DEFAULTS["k5"]))  # N s^2/rad^2
-    pt1: bool = _TSS["pt1"]
-    omega_E: float = _TSS["omega_E"]  # 1/s
-    slack: bool = _TSS["slack"]
-    in_plane_deg: float = _TSS["in_plane_deg"]  # deg
-    out_of_plane_deg: float = _TSS["out_of_plane_deg"]  # deg
-    longitudinal_m: float = _TSS["longitudinal_m"]  # m
-    payload_spin: list[float] = field(default_factory=lambda: list(_TSS["payload_spin"]))  # rad/s
-    t_end: float = _TSS["t_end"]  # s
-    reference_offset: bool = _TSS["reference_offset"]
-    max_strain: float = _TSS["max_strain"]
-    winch_reference: str = _TSS["winch_reference"]  # rest | equilibrium: what the law's l is measured from
-    normalized_gains: bool = _TSS["normalized_gains"]  # k1, k2 in units of c_1, d_1 (Table 2)
-    offset_energy_fixed: bool = _TSS["offset_energy_fixed"]  # longitudinal offset ~ sqrt(EA_nominal / EA)
-
-
-@dataclass
-class TSSEnergyConf:
-    _target_: str = "tsopt.systems.tss.TSSEnergyCriterion"
-    weight_kinetic: float = _TSS_ENERGY["weight_kinetic"]
-    weight_elastic: float = _TSS_ENERGY["weight_elastic"]
-
-
-@dataclass
-class TSSAttitudeConf:
-    _target_: str = "tsopt.systems.tss.TSSAttitudeCriterion"
-    weight_lateral: float = _TSS_ATTITUDE["weight_lateral"]  # weight of (u_P^2 + w_P^2) / L_T^2 against 1 - cos(tilt)
-
-
-@dataclass
-class TSSSystemConf(SystemConf):
-    """The tss system group: ``system.n`` is the particle count (20 optimization, 50 validation)."""
-
-    n: int = _TSS["n"]
-
-
-@dataclass
-class DerivedParamConf:
-    """A design parameter whose ``null`` entries take the model's derived default."""
-
-    value: Optional[float] = None
-    lower: Optional[float] = None
-    upper: Optional[float] = None
-
-
-@dataclass
-class TMDConf:
-    """Tuned mass damper with velocity feedback (tsopt.systems.tmd.TunedMassDamper).
-
-    ``null`` nominal values and bounds are relative to the mass ratio (tsopt.systems.tmd.RELATIVE),
-    so ``system.model.mass_ratio=0.1`` moves them with it.
-    """
-
-    _target_: str = "tsopt.TunedMassDamper"
-    mass_ratio: float = _TMD["mass_ratio"]  # m2 / m1
-    m1: float = _TMD["m1"]  # kg
-    k1: float = _TMD["k1"]  # N/m
-    k_a: DerivedParamConf = field(default_factory=DerivedParamConf)  # N/m
-    c_a: DerivedParamConf = field(default_factory=DerivedParamConf)  # N s/m
-    g: DerivedParamConf = field(default_factory=DerivedParamConf)  # N s/m
-    t_end: float = _TMD["t_end"]  # s
+    for path in SCHEMAS.values():
+        for (group, name), node in get_method(path)().items():
+            cs.store(group=group, name=name, node=node)
 
 
 # -- multi-criteria -------------------------------------------------------------------------------------------
 
-from tsopt.criteria import SlidingModeEffort  # noqa: E402
-from tsopt.optim.multicriteria import Lexicographic  # noqa: E402
-
-_EFFORT = _defaults(SlidingModeEffort)
-_LEX = _defaults(Lexicographic)
+_EFFORT = constructor_defaults(SlidingModeEffort)
+_LEX = constructor_defaults(Lexicographic)
 
 
 @dataclass

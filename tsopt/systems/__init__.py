@@ -13,10 +13,25 @@ SYSTEMS: dict[str, Callable[..., AbstractSystem]] = {
     "pendulum": ElasticPendulum, "tss": TetheredSatelliteSystem, "tmd": TunedMassDamper,
 }
 
+#: The config schemas each system contributes to Hydra's ConfigStore: system name -> dotted path of
+#: a function returning ``{(group, name): node}`` (its ``tsopt/systems/<name>/config.py``), stored
+#: by :func:`tsopt.config.register_configs` under exactly those names. A path, not an import: a
+#: system's schema is built from the generic ones in ``tsopt.config``, which reads this registry
+#: (the same late binding as a config's ``_target_``).
+SCHEMAS: dict[str, str] = {
+    "pendulum": "tsopt.systems.pendulum.config.schemas",
+    "tss": "tsopt.systems.tss.config.schemas",
+    "tmd": "tsopt.systems.tmd.config.schemas",
+}
 
-def register_system(name: str, factory: Callable[..., AbstractSystem]) -> None:
-    """Make a system constructible by name (``get_system``)."""
+
+def register_system(name: str, factory: Callable[..., AbstractSystem], schemas: str | None = None) -> None:
+    """Make a system constructible by name (``get_system``) and, with ``schemas`` (the dotted path of
+    a function returning ``{(group, name): node}``), its config schemas stored by
+    :func:`tsopt.config.register_configs` (call this before that)."""
     SYSTEMS[name] = factory
+    if schemas is not None:
+        SCHEMAS[name] = schemas
 
 
 def get_system(name: str, **kwargs) -> AbstractSystem:
@@ -27,6 +42,6 @@ def get_system(name: str, **kwargs) -> AbstractSystem:
 
 
 __all__ = [
-    "ElasticPendulum", "TSSEnergyCriterion", "TetheredSatelliteSystem", "TunedMassDamper", "SYSTEMS", "get_system",
+    "ElasticPendulum", "TSSEnergyCriterion", "TetheredSatelliteSystem", "TunedMassDamper", "SCHEMAS", "SYSTEMS", "get_system",
     "register_system",
 ]
