@@ -40,7 +40,7 @@ from tsopt.optim import (
 from tsopt.optim.constraints import Constraint
 from tsopt.optim.gradients import value_and_grad
 from tsopt.optim.hessian import hessian_vector_product
-from tsopt.optim.multicriteria import BoundedProblem, Lexicographic, criteria_at, epsilon_constraint
+from tsopt.optim.multicriteria import BoundedProblem, Lexicographic, criteria_at, epsilon_constraint, non_dominated
 from tsopt.params import CONCEPTS, BoundedParameter, DesignSpace
 from tsopt.studies.logs import show_progress
 from tsopt.studies.tracking.gather import gather, write_gathered
@@ -51,7 +51,7 @@ __version__ = "0.1.0"
 __all__ = [
     "AbstractCriterion", "NonSmoothCriterion", "PeakValue", "TimeAboveThreshold",
     "AbstractMultiCriterion", "BoundedProblem", "GoalAttainment", "Lexicographic", "MinMax", "SlidingModeEffort",
-    "criteria_at", "epsilon_constraint", "multi_criteria",
+    "criteria_at", "epsilon_constraint", "multi_criteria", "non_dominated",
     "AbstractStandardFormSystem", "AbstractSystem", "BoundedParameter", "CMAES", "Constraint",
     "CONCEPTS", "DesignProblem", "DesignSpace", "DifferentialEvolution", "DualAnnealing", "ElasticPendulum", "LBFGSB",
     "MultiStartLBFGSB", "OptimizationResult",

@@ -5,7 +5,7 @@ effort of the suspension law u'' = -k theta theta' (eq. 34), both from one simul
 design (tsopt.WeightedSum's vector). Per concept (controller: k free; global: c, d, k free):
 
   - a reference set: ONE batched solve of a k grid (controller) or a scrambled Sobol sample
-    (global), and its non-dominated points;
+    (global), and its non-dominated points (tsopt.non_dominated);
   - the two ends of the front by the hierarchical method (tsopt.Lexicographic): min psi_1, then
     min psi_2 with psi_1 within --slack of its optimum; min psi_2 (zero gain), then min psi_1
     with psi_2 <= --tolerance;
@@ -53,19 +53,6 @@ METHODS = ("weighted_sum", "epsilon_constraint", "goal_attainment")
 STYLE = {"weighted_sum": ("o", "tab:blue", "weighted sum (L-BFGS-B)"),
          "epsilon_constraint": ("s", "tab:green", r"$\varepsilon$-constraint (SLSQP)"),
          "goal_attainment": ("^", "tab:red", "goal attainment (KS surrogate, L-BFGS-B)")}
-
-
-def nondominated(V: np.ndarray) -> np.ndarray:
-    """Mask of the rows of ``V`` ``(B, 2)`` that no other row dominates (NaN rows: False)."""
-    ok = np.isfinite(V).all(-1)
-    out = np.zeros(len(V), dtype=bool)
-    idx = np.flatnonzero(ok)
-    order = idx[np.lexsort((V[idx, 1], V[idx, 0]))]  # by psi_1, then psi_2
-    best = math.inf
-    for i in order:
-        if V[i, 1] < best:
-            out[i], best = True, V[i, 1]
-    return out
 
 
 def dominated_by(v, V: np.ndarray, rel: float = 1e-5) -> bool:
@@ -219,7 +206,7 @@ def front(concept: str, system, solver, tight, args) -> dict:
     out = {
         "concept": concept, "free": space.names, "wall_s": None,
         "samples": {"n": len(U), "failed": int((~ok).sum()), "front": [
-            {"params": space.physical(U[i]), "psi": V[i].tolist()} for i in np.flatnonzero(nondominated(V))]},
+            {"params": space.physical(U[i]), "psi": V[i].tolist()} for i in np.flatnonzero(tsopt.non_dominated(V))]},
         "ends": {
             "psi_1_first": _record(ends[0][0], {"psi": T[0].tolist(), "slack": args.slack, "n_starts": ends[0][2],
                                                 "n_simulations": ends[0][1]}),
@@ -239,7 +226,7 @@ def front(concept: str, system, solver, tight, args) -> dict:
                 rec["gamma"] = float(np.max((T[i] - utopia) / np.array(extra["weights"])))
             out["methods"][m].append(rec)
             i += 1
-    nd = np.flatnonzero(nondominated(everything))
+    nd = np.flatnonzero(tsopt.non_dominated(everything))
     out["front"] = [{"method": "sample" if j < len(V) else "optimum", "psi": everything[j].tolist()}
                     for j in nd[np.argsort(everything[nd, 0])]]
     out["n_simulations"] = sims

@@ -372,3 +372,40 @@ register_optimizer("lexicographic", Lexicographic)
 
 __all__ = ["BoundedProblem", "CriterionBounds", "Lexicographic", "criteria_at", "criteria_at_many", "criteria_vector",
            "epsilon_constraint"]
+
+
+def non_dominated(points) -> np.ndarray:
+    """Mask of the Pareto-optimal rows of ``points``: those that no other row dominates.
+
+    Row ``j`` dominates row ``i`` when it is no worse in every criterion and better in at least
+    one (all criteria minimized). Of identical rows only the first is kept, so every point of the
+    front appears once; a row with a non-finite entry (a failed design) is never kept and
+    dominates nothing.
+
+    Args:
+        points: ``(B, m)`` criterion vectors psi_1..psi_m of ``B`` designs (any array-like, e.g.
+            the output of :func:`criteria_at`).
+
+    Returns:
+        ``(B,)`` bool numpy array, True for the non-dominated rows (``np.flatnonzero`` gives
+        their indices).
+
+    Raises:
+        ValueError: for an array that is not 2-d with at least one criterion.
+    """
+    P = np.asarray(points, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] < 1:
+        raise ValueError(f"non_dominated: points must be (B, m) criterion vectors, m >= 1; got shape {P.shape}")
+    keep = np.zeros(len(P), dtype=bool)
+    ok = np.flatnonzero(np.isfinite(P).all(axis=-1))
+    # in lexicographic order a row's dominators (and its earlier duplicates) all come before it,
+    # and each of them is weakly dominated by a kept row: comparing with the kept rows suffices
+    order = ok[np.lexsort(P[ok].T[::-1])]  # stable: of equal rows the lowest index first
+    front, n = np.empty((len(ok), P.shape[1])), 0
+    for i in order:
+        if not np.any(np.all(front[:n] <= P[i], axis=-1)):
+            keep[i] = True
+            front[n], n = P[i], n + 1
+    return keep
+
+__all__ += ["non_dominated"]
