@@ -21,7 +21,7 @@ from tsopt.criteria import SquaredStateIntegral
 from tsopt.integrate import Solver
 from tsopt.optim import LBFGSB, DesignProblem, TrustNewton, get_optimizer
 from tsopt.optim.gradients import value_and_grad
-from tsopt.optim.hessian import METHODS, hessian, hessian_vector_product, resolve
+from tsopt.optim.hessian import METHODS, central_hessian, hessian, hessian_vector_product, resolve
 from tsopt.params import DesignSpace
 from tsopt.systems.pendulum import ElasticPendulum
 from tsopt.systems.tmd import TunedMassDamper
@@ -71,7 +71,7 @@ def test_second_order_products_match_central_differences_of_gradients(pendulum):
     u = np.array([0.6, 0.3, 0.7])
     V = np.array([[1.0, -0.5, 0.25], [0.0, 1.0, 0.0]])
     out = hessian_vector_product(system, crit, space, u, V, SCIPY)
-    H_fd = BENCH.central_hessian(system, crit, space, u, TIGHT)
+    H_fd = central_hessian(system, crit, space, u, TIGHT)
     assert not out.failed.any() and out.n_simulations == 2
     # measured 5.7e-12 and 3.5e-12 (rtol 1e-10): 1e-7 leaves room for the reference's truncation and noise
     for k in range(2):
@@ -100,7 +100,7 @@ def test_second_order_products_with_a_terminal_part_and_design_dependent_integra
     crit = _EndAndIntegral()
     u = np.array([0.6, 0.3, 0.7])
     H = hessian(system, crit, space, u, SCIPY)
-    H_fd = BENCH.central_hessian(system, crit, space, u, TIGHT)
+    H_fd = central_hessian(system, crit, space, u, TIGHT)
     assert rel(H, H_fd) < 1e-7  # measured 6.8e-12
 
 

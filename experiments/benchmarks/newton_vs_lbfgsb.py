@@ -7,10 +7,10 @@ a ratio to a denominator measured in the same round:
    the whole Hessian (``h`` products, one batched solve) by directional second-order forward
    sensitivities (:mod:`tsopt.optim.hessian`, ``second_order``) as a multiple of one value+gradient
    (forward sensitivities, the optimizers' default), and their relative error (Frobenius norm)
-   against central differences of tight forward gradients (DOP853 rtol 1e-12, steps 2.5e-4 and
-   1.25e-4 in scaled units, Richardson extrapolated) and, for the tuned mass damper, against its
-   exact Hessian (the Lyapunov closed form of ``psi_finite`` differentiated twice in torch),
-   each at the default tolerance and at rtol 1e-12. Reverse over reverse through
+   against central differences of tight forward gradients (``tsopt.optim.hessian.central_hessian``:
+   DOP853 rtol 1e-12, steps 2.5e-4 and 1.25e-4 in scaled units, Richardson extrapolated) and, for
+   the tuned mass damper, against its exact Hessian (the Lyapunov closed form of ``psi_finite``
+   differentiated twice in torch), each at the default tolerance and at rtol 1e-12. Reverse over reverse through
    torchdiffeq (dopri8, rtol 1e-10) on the pendulum at a short horizon, as a multiple of its own
    backprop value+gradient and of the forward one.
 2. **Newton against L-BFGS-B** (``optimizer=newton`` against ``optimizer=lbfgsb``, their
@@ -44,7 +44,7 @@ from tsopt.criteria import SquaredStateIntegral
 from tsopt.integrate import Solver
 from tsopt.optim import LBFGSB, DesignProblem, TrustNewton
 from tsopt.optim.gradients import value_and_grad
-from tsopt.optim.hessian import hessian, hessian_vector_product
+from tsopt.optim.hessian import central_hessian, hessian, hessian_vector_product
 from tsopt.params import DesignSpace
 from tsopt.studies.tracking.records import source_digest
 from tsopt.systems.pendulum import ElasticPendulum
@@ -83,20 +83,6 @@ def tmd_exact_hessian(system: TunedMassDamper, space: DesignSpace, u: np.ndarray
         return x0 @ (P - E.T @ P @ E) @ x0
 
     return torch.autograd.functional.hessian(psi, torch.tensor(u, dtype=torch.float64)).numpy()
-
-
-def central_hessian(system, criterion, space, u, solver, step=2.5e-4) -> np.ndarray:
-    """Central differences of forward gradients at steps ``step`` and ``step / 2``, Richardson
-    extrapolated (truncation O(step^4): on the pendulum's structural concept at 100 s the error
-    falls 16x per halving down to 2e-11 at the default), column by column; all 4 h designs one
-    solve."""
-    h = space.dim
-    E = np.eye(h)
-    U = np.concatenate([u + step * E, u - step * E, u + step / 2 * E, u - step / 2 * E])
-    g = value_and_grad(system, criterion, space, U, solver, "forward").grad
-    coarse, fine = (g[:h] - g[h : 2 * h]).T / (2 * step), (g[2 * h : 3 * h] - g[3 * h :]).T / step
-    H = (4 * fine - coarse) / 3
-    return 0.5 * (H + H.T)
 
 
 def rel(a, b) -> float:

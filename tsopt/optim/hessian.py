@@ -197,3 +197,42 @@ def _second_order(system, criterion, space, U, V, solver) -> HessianVectorProduc
                          "use method='fd' (central differences of its gradients)")
     out = solve_second_order(system, criterion, lambda u: full_params(space, u), U, V, solver)
     return HessianVectorProducts(out.psi, out.grad, out.hv, out.failed, out.reasons, len(U), out.path)
+
+
+# -- the yardstick: Richardson-extrapolated central differences ------------------------------------
+
+
+def central_hessian(system, criterion, space, u, solver: Solver | None = None, step: float = 2.5e-4) -> np.ndarray:
+    """The ``(h, h)`` Hessian of psi at one design ``u`` by central differences of forward-sensitivity
+    gradients, Richardson extrapolated: the yardstick the exact methods are checked against.
+
+    Column ``j`` is ``(4 D(step / 2) - D(step)) / 3`` with ``D(d) = (g(u + d e_j) - g(u - d e_j)) / 2d``,
+    which cancels the ``O(d^2)`` truncation term and leaves ``O(d^4)`` (on the pendulum's
+    structural concept at 100 s the error falls 16x per halving, down to 2e-11 at the default
+    step); all ``4 h`` gradients are one batched solve. The result is symmetrized. Give it a
+    tight ``solver`` (e.g. rtol 1e-12): integration noise is amplified by ``1 / step``.
+
+    Args:
+        system, criterion, space: the problem (psi of eq. (6) over the free parameters).
+        u: ``(h,)`` the scaled design. solver: integrator settings (default ``Solver()``).
+        step: the coarse step in scaled units (``step / 2`` the fine one).
+
+    Returns:
+        ``(h, h)`` d^2 psi / du^2 in scaled coordinates (numpy).
+
+    Raises:
+        ValueError: for a design of the wrong shape, or when a simulation of the stencil failed.
+    """
+    u = np.asarray(u, dtype=np.float64)
+    h = space.dim
+    if u.shape != (h,):
+        raise ValueError(f"central_hessian: one design of shape ({h},) for {space.names}; got shape {u.shape}")
+    E = np.eye(h)
+    U = np.concatenate([u + step * E, u - step * E, u + step / 2 * E, u - step / 2 * E])
+    ev = value_and_grad(system, criterion, space, U, solver or Solver(), "forward")
+    if np.any(ev.failed):
+        raise ValueError(f"central_hessian: a simulation of the stencil failed: {next(r for r in ev.reasons if r)}")
+    g = ev.grad
+    coarse, fine = (g[:h] - g[h : 2 * h]).T / (2 * step), (g[2 * h : 3 * h] - g[3 * h :]).T / step
+    H = (4 * fine - coarse) / 3
+    return 0.5 * (H + H.T)
