@@ -235,7 +235,8 @@ def test_a_new_constant_reuses_the_compiled_kernel(pendulum):
     """Constants are run-time inputs of the kernels: another value of any of them (a new model,
     or one value per batch member) loads no new kernel module; another structure (criterion) does.
     Counted, not timed."""
-    simulate(pendulum, THETA, sensitivity="forward", wrt=["c"])  # the kernels of this structure, loaded
+    simulate(pendulum, THETA)  # the kernels of this structure (both modes), loaded
+    simulate(pendulum, THETA, sensitivity="forward", wrt=["c"])
     before = set(kernels.loaded())
     other = ElasticPendulum(t_end=20.0, g=9.0, m=1.2, theta0_deg=25.0, r_eq=1.4, W_ini=9.0, r_min=0.05)
     a = simulate(other, THETA)

@@ -294,7 +294,8 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike | None = None) -> dict:
     run is refused unless ``overwrite=true``, one that another process runs in always.
     Returns the ``results.json`` content.
     """
-    log.setLevel(logging.INFO if cfg.progress else logging.WARNING)
+    if log.level != logging.DEBUG:  # hydra.verbose=tsopt asked for every solve's path: keep it
+        log.setLevel(logging.INFO if cfg.progress else logging.WARNING)
     resume_dir = _resume_dir(cfg)
     if resume_dir is not None and not resume_dir.is_dir():
         raise ValueError(f"resume={resume_dir}: no such run directory; give the directory of the run to continue "

@@ -187,13 +187,17 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)  # concurrent jobs write the same text: any winner is right
 
 
+def _module_name(source: str) -> str:
+    return "tsopt_kernel_" + hashlib.sha1(source.encode()).hexdigest()[:16]
+
+
 def _import(source: str):
     """Import ``source`` as the module ``tsopt_kernel_<digest>``. The module runs the source in
     memory, never a file's contents (a file planted in the cache cannot run); the file written
     into the kernel cache (:func:`usable_directory`) is what numba keys its disk cache of machine
     code on, so a later process compiles nothing. A cached file that differs from the source
     (corrupted) is rewritten, with a line naming it."""
-    name = "tsopt_kernel_" + hashlib.sha1(source.encode()).hexdigest()[:16]
+    name = _module_name(source)
     path = usable_directory(cache_dir()) / f"{name}.py"
     data = source.encode()
     try:
@@ -262,17 +266,36 @@ def load(traced: TracedModel, mode: str):
     with _LOCK:  # the first jvp_source adds the chain-rule factors to the trace's graph
         if key not in _MODULES:
             source = module_source(traced, mode)
-            module = _import(source)
-            try:
-                _warm(module, mode, len(traced.keys))
-            except Exception as err:  # whatever numba's loader raised on a bad file: repair, once
-                removed = _evict(module)
-                log.warning("kernel cache: %s could not be loaded (%s: %s); removed %s and compiling it again",
-                            module.__file__, type(err).__name__, err, [str(f) for f in removed] or "nothing")
+            # one process compiles a kernel, the others wait and load its cache (parallel test
+            # workers, a joblib sweep's jobs): the same machine code, compiled once
+            with _compile_lock(source):
                 module = _import(source)
-                _warm(module, mode, len(traced.keys))
+                try:
+                    _warm(module, mode, len(traced.keys))
+                except Exception as err:  # whatever numba's loader raised on a bad file: repair, once
+                    removed = _evict(module)
+                    log.warning("kernel cache: %s could not be loaded (%s: %s); removed %s and compiling it again",
+                                module.__file__, type(err).__name__, err, [str(f) for f in removed] or "nothing")
+                    module = _import(source)
+                    _warm(module, mode, len(traced.keys))
             _MODULES[key] = module
         return _MODULES[key]
+
+
+@contextlib.contextmanager
+def _compile_lock(source: str):
+    """An exclusive ``flock`` on ``<cache>/<module>.lock`` while a kernel is imported and warmed."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock, every process compiles (correct, slower)
+        yield
+        return
+    fd = os.open(usable_directory(cache_dir()) / f"{_module_name(source)}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def loaded() -> list[tuple[str, str]]:
