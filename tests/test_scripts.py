@@ -101,6 +101,15 @@ def test_pendulum_speed_tiny(capsys):
     adjoint = re.search(r"adjoint gradient error at rtol 1e-8: (\S+)", out)
     assert adjoint and float(adjoint[1]) < 1e-7
 
+def test_new_constant_tiny(tmp_path):
+    """The benchmark's processes share the suite's kernel cache: a new mass ratio adds no kernel."""
+    from tsopt.integrate.backends.numba import kernels
+    rec = load("experiments/benchmarks/new_constant.py").main(
+        ["--repeats", "1", "--maxiter", "1", "--cache", str(kernels.cache_dir()), "--json", str(tmp_path / "r.json")])
+    assert rec["kernels_added_by_new_values"] == 0 and rec["new_value_s"] > 0, rec
+    assert json.loads((tmp_path / "r.json").read_text())["command"].endswith("optimizer.maxiter=1")
+
+
 def test_tss_speed_tiny(capsys):
     load("experiments/benchmarks/tss_speed.py").main(
         ["--ns", "3", "4", "--horizon", "10", "--repeats", "3", "--methods", "--deorbit-n", "3", "--deorbit-t-end", "5"])
