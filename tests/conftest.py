@@ -7,6 +7,10 @@
 - ``core``: the tests of the modules in :data:`CORE` (the engine, gradients, optimizers, configs,
   and the copies of third-party tables against upstream), which ``.ci/run`` also runs at the
   declared minimum versions of the dependencies (``pytest -m core``).
+- Parallel by default (``-n auto --dist loadgroup`` in pyproject.toml, pytest-xdist): the tests
+  that ``torch.compile`` (its first compilation costs ~10 s in each process) run in one worker;
+  the numba kernels are compiled once and shared through the kernel cache (a file lock makes
+  the second worker wait for the first's compilation and load it). ``-n 0`` runs in-process.
 - Small fixtures used by several test files.
 """
 
@@ -35,12 +39,19 @@ def pytest_configure(config):
         "markers", "slow: long-running test (minutes); skipped unless --runslow or -m slow"
     )
     config.addinivalue_line("markers", "core: run at the declared minimum dependency versions too (.ci/run)")
+    config.addinivalue_line("markers", "xdist_group(name): tests that one pytest-xdist worker runs together")
+
+
+def _uses_torch_compile(item) -> bool:
+    return item.module.__name__.endswith("test_torch_path") or "compiled-step" in item.nodeid
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.module.__name__.rsplit(".", 1)[-1] in CORE:
             item.add_marker(pytest.mark.core)
+        if _uses_torch_compile(item):  # read by pytest-xdist's loadgroup scheduling; a no-op without it
+            item.add_marker(pytest.mark.xdist_group("torch_compile"))
     if config.getoption("--runslow"):
         return
     # An explicit marker expression that mentions "slow" (e.g. ``-m slow``) selects them.

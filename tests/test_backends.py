@@ -17,11 +17,13 @@ T_END = 4.0
 THETA = tsopt.SquaredStateIntegral("theta")
 DESIGNS = {"c": torch.tensor([20.0, 33.0], dtype=torch.float64), "k": torch.tensor([1.0, -2.0], dtype=torch.float64)}
 TIGHT = dict(rtol=1e-10, atol=1e-12)
+#: Radau is as accurate as the checks need at 1e-8 and takes 3x fewer (Python-driven) steps than at 1e-10
+RADAU = dict(method="Radau", rtol=1e-8, atol=1e-10)
 
 #: (solver, expected path of a values solve, of a forward-sensitivity solve or None where refused)
 BACKENDS = {
     "numba-dop853": (Solver(**TIGHT), ("numba", "dop853", ""), ("numba", "dop853", "jvp")),
-    "numba-radau": (Solver(method="Radau", **TIGHT), ("numba", "implicit", ""), ("numba", "implicit", "jvp")),
+    "numba-radau": (Solver(**RADAU), ("numba", "implicit", ""), ("numba", "implicit", "jvp")),
     "scipy": (Solver(backend="scipy", **TIGHT), ("scipy", "solve_ivp", ""), ("scipy", "solve_ivp", "complex")),
     "torchdiffeq": (Solver(backend="torchdiffeq", method="dopri8", **TIGHT), ("torchdiffeq", "odeint", ""),
                     ("torchdiffeq", "odeint", "complex")),
@@ -71,7 +73,7 @@ def test_an_event_at_the_horizon_gives_the_plain_solve(name):
     assert (ev.path.backend, ev.path.kernel) == values_path[:2]
 
 
-@pytest.mark.parametrize("solver", [Solver(**TIGHT), Solver(backend="scipy", **TIGHT), Solver(method="Radau", **TIGHT)],
+@pytest.mark.parametrize("solver", [Solver(**TIGHT), Solver(backend="scipy", **TIGHT), Solver(**RADAU)],
                          ids=["numba-dop853", "scipy", "numba-radau"])
 def test_second_order_tangents_give_the_psi_and_gradient_of_simulate(solver):
     """Hessian-vector products run through the same backend objects: their psi and gradient equal

@@ -268,12 +268,12 @@ def test_an_unreachable_tracking_server_costs_seconds_not_the_run(tmp_path, capl
 
 
 _JOB = """
-import sys, time
+import sys
 import mlflow.tracking  # imported before the start signal, as a job would have by then
 from tsopt.studies.tracking.mlflow import MLflowTracker
-uri, start = sys.argv[1], float(sys.argv[2])
-time.sleep(max(0.0, start - time.time()))
-t = MLflowTracker(uri=uri, experiment="sweep")
+print("ready", flush=True)
+sys.stdin.readline()  # the start signal: both jobs create the schema at the same moment
+t = MLflowTracker(uri=sys.argv[1], experiment="sweep")
 t.start_study("job", {"a": 1}, ".")
 t.end_study(".", "FINISHED")
 """
@@ -282,9 +282,13 @@ t.end_study(".", "FINISHED")
 def test_parallel_jobs_on_a_fresh_store_all_track(tmp_path):
     _mlflow()
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
-    start = str(time.time() + 10)  # after the imports: both jobs create the schema at the same moment
-    jobs = [subprocess.Popen([sys.executable, "-c", _JOB, uri, start], cwd=tmp_path,
-                             stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    jobs = [subprocess.Popen([sys.executable, "-c", _JOB, uri], cwd=tmp_path, stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    for job in jobs:  # both imported
+        assert job.stdout.readline() == "ready\n", job.communicate(timeout=120)[1][-800:]
+    for job in jobs:
+        job.stdin.write("go\n")
+        job.stdin.flush()
     errors = [job.communicate(timeout=120)[1] for job in jobs]
     assert [job.returncode for job in jobs] == [0, 0], "\n".join(e[-800:] for e in errors)
     from mlflow.tracking import MlflowClient

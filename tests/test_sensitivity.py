@@ -111,7 +111,7 @@ ADJOINT_RTOL = 1e-7
 DOPRI8 = Solver(backend="torchdiffeq", method="dopri8", rtol=1e-8, atol=1e-10)  # conf/solver/dopri8.yaml
 
 
-@pytest.mark.parametrize("point", list(POINTS))
+@pytest.mark.parametrize("point", ["nominal", pytest.param("other", marks=pytest.mark.slow)])  # ~20 s each
 def test_adjoint_agrees_with_forward_sensitivities_at_the_default_tolerance(point):
     """Issue 9: torchdiffeq's backward pass took no options (adjoint_options replaced them),
     so it interpolated at every grid point: 5e-5 off. Fails with that code by 100x. On the
@@ -265,8 +265,10 @@ def test_failed_member_is_reported_and_others_keep_their_gradient(pendulum10, re
 def test_adjoint_keeps_its_fine_grid_when_only_the_end_is_asked_for():
     """simulate(t_eval=[0, T], sensitivity="adjoint") used only the asked times as the adjoint's
     grid, and the backward re-integration of a damped chain over one 20 s interval gave
-    d psi / d k1 = -9.8 against -19.75 (issue 11's benchmark). The asked times are now merged into
-    Solver.adjoint_grid's, and the outputs are still exactly the asked times."""
+    d psi / d k1 = -9.8 against -19.75. The asked times are now merged into Solver.adjoint_grid's,
+    and the outputs are still exactly the asked times. Measured here (dopri5, rtol 1e-6): on the
+    merged 11-point grid 9e-6 and 2e-5 off (k1, k2); on the asked times alone (adjoint_grid=2)
+    10 % and 0.14 % off. The time is the grid's (~0.3 s per interval), not the tolerance's."""
     from tsopt.systems.tss import TetheredSatelliteSystem, TSSEnergyCriterion
 
     def model():
@@ -277,13 +279,13 @@ def test_adjoint_keeps_its_fine_grid_when_only_the_end_is_asked_for():
                                        in_plane_deg=40.0, longitudinal_m=5.0)
 
     crit = TSSEnergyCriterion()
-    solver = tsopt.Solver("torchdiffeq", "dopri5", rtol=1e-8, atol=1e-8)
+    solver = tsopt.Solver("torchdiffeq", "dopri5", rtol=1e-6, atol=1e-6, adjoint_grid=11)
     ref = tsopt.simulate(model(), crit, solver=tsopt.Solver(rtol=1e-12, atol=1e-10), sensitivity="forward", wrt=["k1", "k2"])
-    for t_eval in ([0.0, 7.0, 20.0],):  # the end and one inner time asked for
+    for t_eval in ([0.0, 7.0, 20.0],):  # the end and one inner time (off the grid) asked for
         m = model()
         tsopt.DesignSpace.for_concept(m, "controller")
         tr = tsopt.simulate(m, crit, t_eval=t_eval, solver=solver, sensitivity="adjoint")
         assert tr.t.tolist() == t_eval and tr.x.shape[0] == len(t_eval)
         tr.psi.sum().backward()
         for k in ("k1", "k2"):
-            assert getattr(m, k).grad.item() == pytest.approx(ref.dpsi[k].item(), rel=1e-3), (t_eval, k)
+            assert getattr(m, k).grad.item() == pytest.approx(ref.dpsi[k].item(), rel=1e-4), (t_eval, k)

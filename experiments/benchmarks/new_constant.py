@@ -54,27 +54,29 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--maxiter", type=int, default=None, help="optimizer.maxiter (default: the config's)")
     ap.add_argument("--json", type=Path, default=None, help="write the rows here")
     ap.add_argument("--cache", type=Path, default=None,
-                    help="use this kernel cache instead of an empty one (the 'cold' row is then not cold)")
+                    help="use this kernel cache instead of an empty one, and leave the 'cold' row out (it would not be cold)")
     a = ap.parse_args(argv)
     extra = [] if a.maxiter is None else [f"optimizer.maxiter={a.maxiter}"]
     with tempfile.TemporaryDirectory(prefix="tsopt-new-constant-") as tmp:
         tmp = Path(tmp)
         cache = a.cache or tmp / "kernels"
         cache.mkdir(mode=0o700, exist_ok=True)
-        cold = run(extra, cache, tmp / "cold")
+        cold = None if a.cache else run(extra, cache, tmp / "cold")
         compiled = kernels(cache)
-        cached, new = [], []
+        cached, new, added = [], [], 0
         for i in range(a.repeats):
             cached.append(run(extra, cache, tmp / f"cached{i}"))
+            before = kernels(cache)
             value = 0.0731 + 0.0011 * i  # never run before in this cache
             new.append(run([*extra, f"system.model.mass_ratio={value}"], cache, tmp / f"new{i}"))
-        added = kernels(cache) - compiled
+            added += kernels(cache) - before
     rec = {"command": "tsopt " + " ".join(COMMAND + extra), "repeats": a.repeats, "cold_s": cold,
            "cached_s": statistics.median(cached), "new_value_s": statistics.median(new),
-           "kernels_compiled_cold": compiled, "kernels_added_by_new_values": added}
+           "kernels_compiled_cold": compiled if cold is not None else None, "kernels_added_by_new_values": added}
     rec["extra_s"] = rec["new_value_s"] - rec["cached_s"]
     print(f"{rec['command']}  (fresh process each; median of {a.repeats})")
-    print(f"  cold, empty cache      {cold:7.1f} s   ({compiled} kernel modules compiled)")
+    if cold is not None:
+        print(f"  cold, empty cache      {cold:7.1f} s   ({compiled} kernel modules compiled)")
     print(f"  cached                 {rec['cached_s']:7.1f} s")
     print(f"  new mass_ratio value   {rec['new_value_s']:7.1f} s   ({added} kernel modules added)")
     print(f"  new value - cached     {rec['extra_s']:+7.1f} s   (target <= {TARGET_S:+.1f} s)")
