@@ -46,9 +46,15 @@ def _message(err: BaseException) -> str:
     return text
 
 
+#: exit status of a run that completed although every evaluation of one of its optimizations
+#: failed (results.json is written, its ``every_evaluation_failed`` names them)
+EXIT_NOTHING_SUCCEEDED = 3
+
+
 @hydra.main(config_path="pkg://tsopt.conf", config_name="config", version_base=None)
 def _main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
 
     from tsopt.studies.run import run
 
@@ -59,7 +65,7 @@ def _main(cfg: DictConfig) -> None:
 
     previous = {sig: signal.signal(sig, terminate) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
-        run(cfg)
+        record = run(cfg)
     except Terminated as err:
         print(f"tsopt: {err}", file=sys.stderr)
         sys.exit(128 + err.signum)
@@ -75,6 +81,12 @@ def _main(cfg: DictConfig) -> None:
     finally:  # an in-process caller (a test, a notebook) gets its own handlers back
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+    nothing = (record or {}).get("every_evaluation_failed") or []
+    if nothing:
+        print(f"tsopt: error: every evaluation of {', '.join(nothing)} failed (see stop_reason in "
+              f"{output_dir}/results.json)", file=sys.stderr)
+        if HydraConfig.get().mode == RunMode.RUN:  # a sweep goes on; its job's record says it
+            sys.exit(EXIT_NOTHING_SUCCEEDED)
 
 
 def main() -> None:

@@ -262,6 +262,9 @@ class Config:
     tracking: Any = None
     resume: Any = False  # true: continue the checkpoint in the run dir; a path: continue that run
     overwrite: bool = False  # true: replace a completed run (results.json) in the run dir instead of refusing
+    # true: resume a run whose checkpoint was written by other code (another commit, edited
+    # sources); refused otherwise. Recorded in provenance.json's resumptions.
+    resume_other_version: bool = False
     checkpoint_every: int = 10  # CMA-ES generations between checkpoints (L-BFGS-B: every iteration)
     experiment_name: str = "single"
     device: str = "cpu"

@@ -46,6 +46,16 @@ def bounds_only(opt: AbstractOptimizer, problem: DesignProblem) -> None:
                          f"{len(problem.constraints)} constraint(s): use slsqp, trust_constr or cmaes")
 
 
+def every_evaluation_failed(problem: DesignProblem) -> str:
+    """``"every evaluation failed (...)"`` with the counts and the commonest reasons where every
+    simulation of the problem's run failed, else ``""``."""
+    if problem.n_simulations == 0 or problem.n_failed < problem.n_simulations:
+        return ""
+    common = sorted(problem.failure_reasons.items(), key=lambda kv: -kv[1])[:3]
+    reasons = "; ".join(f"{n}x {r}" for r, n in common)
+    return f"every evaluation failed ({problem.n_failed} of {problem.n_simulations} simulations: {reasons})"
+
+
 def _feasible(x: np.ndarray, psi: float, problem: DesignProblem) -> bool:
     inside = bool(np.all(x >= -1e-12) and np.all(x <= 1 + 1e-12))
     ok = problem.constraints.violation(x) <= VIOLATION_TOL
@@ -82,6 +92,10 @@ class AbstractOptimizer(abc.ABC):
         the same way (counters from the problem, ``x`` clipped into the box, feasibility judged
         by one rule)."""
         x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
+        every_failed = every_evaluation_failed(problem)
+        if every_failed:  # the optimizer saw only penalties: its own message would claim success
+            stop = f"{every_failed}; the optimizer's own message: {stop}"
+            psi = psi0 = math.nan  # the penalty is no value of psi: null in the records
         objective = (problem.gradient_criterion.describe()
                      if self.uses_gradients and problem.gradient_criterion is not problem.criterion else "")
         return OptimizationResult(objective=objective,
@@ -90,5 +104,5 @@ class AbstractOptimizer(abc.ABC):
             n_gradients=problem.n_gradients, wall_s=time.perf_counter() - t0, stop_reason=stop,
             feasible=_feasible(x, float(psi), problem), history=history, n_failed=problem.n_failed,
             failure_reasons=dict(problem.failure_reasons), seed=seed, max_violation=problem.constraints.violation(x),
-            n_hessp=problem.n_hessp, paths=problem.paths(),
+            n_hessp=problem.n_hessp, paths=problem.paths(), every_evaluation_failed=bool(every_failed),
         )

@@ -59,6 +59,9 @@ class Evaluation:
         failed: ``(B,)`` bool. reasons: per design, ``""`` where it succeeded.
         n_simulations: designs simulated (perturbed copies for ``fd`` included).
         path: what the solve ran (:class:`tsopt.integrate.SolvePath`).
+        member_failed, member_reasons: per simulated member (``n_simulations`` of them: the
+            perturbed copies of ``fd`` too), where they differ from ``failed`` / ``reasons``;
+            what a problem counts in ``n_failed`` (:attr:`solved_failed`).
     """
 
     psi: np.ndarray
@@ -67,6 +70,17 @@ class Evaluation:
     reasons: list[str]
     n_simulations: int
     path: SolvePath | None = None
+    member_failed: np.ndarray | None = None
+    member_reasons: list[str] | None = None
+
+    @property
+    def solved_failed(self) -> np.ndarray:
+        """Failure per simulated member: every failed solve counts, a perturbed copy's too."""
+        return self.failed if self.member_failed is None else self.member_failed
+
+    @property
+    def solved_reasons(self) -> list[str]:
+        return self.reasons if self.member_reasons is None else self.member_reasons
 
 
 def full_params(space: DesignSpace, u) -> dict[str, torch.Tensor]:
@@ -114,7 +128,8 @@ def value_and_grad(
         failed = tr.failed.cpu().numpy()
         bad = failed[:B] | ~np.isfinite(grad).all(-1)
         reasons = [r or ("a finite-difference neighbour failed" if b else "") for r, b in zip(tr.reasons[:B], bad)]
-        return Evaluation(np.where(bad, np.nan, psi[:B]), grad, bad, reasons, len(pert), dataclasses.replace(tr.path, gradient="fd"))
+        return Evaluation(np.where(bad, np.nan, psi[:B]), grad, bad, reasons, len(pert), dataclasses.replace(tr.path, gradient="fd"),
+                          member_failed=failed, member_reasons=list(tr.reasons))
     ut = torch.tensor(U, requires_grad=True)
     tr = simulate(system, criterion, full_params(space, ut), solver=solver, sensitivity=method)
     ok = ~tr.failed

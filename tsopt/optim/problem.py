@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Sequence
 
@@ -22,6 +23,36 @@ log = logging.getLogger("tsopt")
 #: Value a failed design gets: finite so that CMA-ES never sees NaN, far above any real psi so
 #: it ranks last, and L-BFGS-B's line search backs off from it.
 DEFAULT_FAILURE_PENALTY = 1e10
+
+
+class EvaluationLog:
+    """The evaluations of a deterministic optimizer's run, in order, each with the problem's
+    counters after it: what the run's checkpoint holds. A resumed run starts again from its start
+    and is served the recorded results (with the counters, so that budgets act as they did) until
+    it asks for more than the log holds; from there it evaluates. An interrupted run so ends bit for
+    bit where the uninterrupted one ends (scipy's optimizers keep no state but what they computed
+    from these values)."""
+
+    def __init__(self, recorded: Sequence[dict] = ()) -> None:
+        self.entries: list[dict] = [dict(e) for e in recorded]
+        self.recorded = len(self.entries)  # served before anything is evaluated
+        self.position = 0
+
+    def replayed(self, call: str, args: list) -> dict | None:
+        """The recorded entry of this evaluation, or None where the recorded ones are used up."""
+        if self.position >= self.recorded:
+            return None
+        e = self.entries[self.position]
+        if e["call"] != call or e["args"] != args:
+            raise ValueError(
+                f"resume: evaluation {self.position + 1} of the {self.recorded} the checkpoint recorded asks for "
+                f"{call} at another design than it recorded; the run cannot be replayed (another scipy or numpy "
+                "version?): start it afresh, without resume")
+        self.position += 1
+        return e
+
+    def add(self, call: str, args: list, out, counters: dict) -> None:
+        self.entries.append({"call": call, "args": args, "out": out, "counters": counters})
 
 
 class DesignProblem:
@@ -69,6 +100,9 @@ class DesignProblem:
         self.constraints = ConstraintSet(space, as_constraints(constraints))
         #: ``fn(concept, optimizer, entry)`` called with every history entry (history.csv, trackers).
         self.callbacks: list = []
+        #: where value_and_grad and hessp record (and a resumed run replays) its evaluations:
+        #: set by the optimizers that resume by replay (:func:`tsopt.optim.scipy_family.minimize_scipy`)
+        self.log: EvaluationLog | None = None
         self.reset_counters()
 
     def notify(self, optimizer: str, entry: dict) -> None:
@@ -123,20 +157,24 @@ class DesignProblem:
     def value_and_grad(self, u) -> tuple[float, np.ndarray]:
         """psi and d psi / d u of one scaled design ``(h,)`` (of the surrogate, for a
         non-differentiable criterion: :attr:`gradient_criterion`)."""
+        u = np.asarray(u, dtype=float)
+        if self.log is not None and (e := self.log.replayed("value_and_grad", u.tolist())) is not None:
+            self.load_counters(e["counters"])
+            return float(e["out"][0]), np.asarray(e["out"][1], dtype=float)
         ev = value_and_grad(
-            self.system, self.gradient_criterion, self.space, np.asarray(u, dtype=float), self.solver,
-            self.sensitivity, self.fd_step,
+            self.system, self.gradient_criterion, self.space, u, self.solver, self.sensitivity, self.fd_step,
         )
-        self._account(ev.failed, ev.reasons, ev.n_simulations, ev.path)
+        self._account(ev.solved_failed, ev.solved_reasons, ev.n_simulations, ev.path)
         self.n_gradients += 1
-        if ev.failed[0]:
-            return self.failure_penalty, np.zeros(self.dim)
-        return float(ev.psi[0]), ev.grad[0]
+        psi, g = (self.failure_penalty, np.zeros(self.dim)) if ev.failed[0] else (float(ev.psi[0]), ev.grad[0])
+        if self.log is not None:
+            self.log.add("value_and_grad", u.tolist(), [psi, np.asarray(g, dtype=float).tolist()], self.counters())
+        return psi, g
 
     def evaluate_with_grad(self, U) -> Evaluation:
         """Values and gradients of a batch of designs (e.g. multi-start) in one solve."""
         ev = value_and_grad(self.system, self.gradient_criterion, self.space, U, self.solver, self.sensitivity, self.fd_step)
-        self._account(ev.failed, ev.reasons, ev.n_simulations, ev.path)
+        self._account(ev.solved_failed, ev.solved_reasons, ev.n_simulations, ev.path)
         self.n_gradients += len(ev.psi)
         return ev
 
@@ -147,12 +185,19 @@ class DesignProblem:
         of :data:`tsopt.optim.hessian.METHODS`). Counts its batch members in ``n_simulations`` and the
         products in ``n_hessp``; a failed solve gives zeros (no curvature) and is counted."""
         V = np.asarray(V, dtype=float)
+        args = [np.asarray(u, dtype=float).tolist(), V.tolist(), method]
+        if self.log is not None and (e := self.log.replayed("hessp", args)) is not None:
+            self.load_counters(e["counters"])
+            return np.asarray(e["out"], dtype=float)
         hv = hessian_vector_product(self.system, self.gradient_criterion, self.space, np.asarray(u, dtype=float),
                                     np.atleast_2d(V), self.solver, method)
         self._account(hv.failed, hv.reasons, hv.n_simulations, hv.path)
         self.n_hessp += len(hv.hv)
         out = np.where(hv.failed[:, None], 0.0, hv.hv)
-        return out[0] if V.ndim == 1 else out
+        out = out[0] if V.ndim == 1 else out
+        if self.log is not None:
+            self.log.add("hessp", args, out.tolist(), self.counters())
+        return out
 
     def params(self, u) -> dict[str, float]:
         """All design parameters (physical, frozen at nominal) for one scaled design."""
@@ -179,10 +224,22 @@ def merge_params(problems: Sequence[DesignProblem], Us: Sequence) -> tuple[dict[
 
 def psi_at_many(problems: Sequence[DesignProblem], xs: Sequence, solver: Solver) -> list[float]:
     """psi of one scaled design per problem with another solver (e.g. a tight re-evaluation),
-    all in one batched solve; not counted. The problems must share system and criterion."""
+    all in one batched solve; not counted; NaN where a simulation failed
+    (:func:`psi_and_reasons_at_many` says why). The problems must share system and criterion."""
+    psi, _ = psi_and_reasons_at_many(problems, xs, solver)
+    return [math.nan if v is None else v for v in psi]
+
+
+def psi_and_reasons_at_many(problems: Sequence[DesignProblem], xs: Sequence,
+                            solver: Solver) -> tuple[list[float | None], list[str]]:
+    """As :func:`psi_at_many`: psi per design, ``None`` where its simulation failed, and the
+    failure reason per design (``""`` where it succeeded)."""
     merged, _ = merge_params(problems, [np.asarray(x, dtype=np.float64)[None] for x in xs])
     tr = simulate(problems[0].system, problems[0].criterion, merged, solver=solver)
-    return [float(v) for v in tr.psi]
+    failed = tr.failed.cpu().numpy()
+    psi = [None if f or not math.isfinite(float(v)) else float(v) for v, f in zip(tr.psi, failed)]
+    reasons = [(r or "the criterion is not finite") if v is None else "" for v, r in zip(psi, tr.reasons)]
+    return psi, reasons
 
 
 def evaluate_many(problems: Sequence[DesignProblem], Us: Sequence) -> list[np.ndarray]:

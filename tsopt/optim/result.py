@@ -30,6 +30,11 @@ class OptimizationResult:
         history: per iteration ``{"iteration", "n_simulations", "psi_best"}``.
         x_start: the scaled start (free parameters only), set by a study.
         n_hessp: Hessian-vector products (``optimizer=newton``; 0 for the others).
+        every_evaluation_failed: every simulation of the run failed: ``psi`` and ``psi_initial``
+            are then NaN (null in the records; the failure penalty is no value of psi) and
+            ``stop_reason`` starts with "every evaluation failed" and the commonest reasons.
+        psi_tight_failure, psi_initial_tight_failure: why the tight re-evaluation failed where
+            ``psi_tight`` / ``psi_initial_tight`` is None after one was attempted (``""`` otherwise).
         paths: what the run's solves ran, each path (backend, kernel, tangents, method, gradient,
             tolerances; :class:`tsopt.integrate.SolvePath`) with its number of solves.
     """
@@ -57,6 +62,9 @@ class OptimizationResult:
     x_start: list[float] | None = None
     n_hessp: int = 0
     paths: list[dict] = field(default_factory=list)
+    every_evaluation_failed: bool = False
+    psi_tight_failure: str = ""
+    psi_initial_tight_failure: str = ""
 
     def to_dict(self) -> dict:
         def clean(v):

@@ -27,7 +27,7 @@ from tsopt.optim.base import AbstractOptimizer, BudgetSpent, bounds_only, finite
 from tsopt.optim.constraints import VIOLATION_TOL, ConstraintSet
 from tsopt.optim.hessian import METHODS as HESSIAN_METHODS
 from tsopt.optim.hessian import resolve as resolve_hessian
-from tsopt.optim.problem import DesignProblem
+from tsopt.optim.problem import DesignProblem, EvaluationLog
 
 log = logging.getLogger("tsopt")
 
@@ -191,11 +191,20 @@ def _lbfgsb_options(ftol: float, gtol: float, maxfun: int) -> dict:
 # -- the driver -----------------------------------------------------------------------------------
 
 def _begin(problem: DesignProblem, x0, resume: dict | None):
-    """The start, the run's state (fresh, or a checkpoint's with its counters) and its clock."""
+    """The start, the run's state and its clock. Fresh, or resumed from a checkpoint: one with the
+    evaluation log (:class:`tsopt.optim.problem.EvaluationLog`) starts again from the start and
+    replays the log, keeping the history and the clock; an older one (without the log) restarts
+    from its best iterate with its counters."""
     x0 = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
     problem.reset_counters()
     state = {"psi0": None, "best": math.inf, "x": x0.copy(), "it": 0, "elapsed": 0.0, "history": []}
-    if resume is not None:
+    problem.log = EvaluationLog()
+    if resume is not None and "evaluations" in resume:
+        state.update(history=list(resume["history"]), elapsed=float(resume["elapsed"]))
+        problem.log = EvaluationLog(resume["evaluations"])
+    elif resume is not None:
+        log.warning("[%s] resuming a checkpoint without an evaluation log (an older tsopt): restarting from its "
+                    "best iterate, so the run will differ from an uninterrupted one", problem.name)
         state.update({k: v for k, v in resume.items() if k != "counters"})
         problem.load_counters(resume["counters"])
         state["x"] = x0 = np.asarray(state["x"], dtype=float)
@@ -252,10 +261,12 @@ def minimize_scipy(opt: AbstractOptimizer, spec: ScipyMethod, problem: DesignPro
                    resume: dict | None = None):
     """Run ``spec`` for ``opt`` (whose name labels the history and the record).
 
-    ``checkpoint(state)``, when given, is called after every iteration with a JSON-able state;
-    ``resume=state`` restarts from its best iterate with the history and counters kept
-    (scipy's quasi-Newton memory is not restored, so a resumed run is close to, not bit for
-    bit equal to, an uninterrupted one).
+    ``checkpoint(state)``, when given, is called after every iteration with a JSON-able state
+    that holds every evaluation so far; ``resume=state`` starts again from the start and is served
+    those evaluations (no simulation) until scipy asks for a new one, so the resumed run ends bit
+    for bit where the uninterrupted one ends (scipy's quasi-Newton memory is rebuilt from the
+    same values). The history, the log lines and the checkpoints of replayed iterations are not
+    repeated.
     """
     x0, state, t0 = _begin(problem, x0, resume)
     history: list[dict] = state["history"]
@@ -272,19 +283,22 @@ def minimize_scipy(opt: AbstractOptimizer, spec: ScipyMethod, problem: DesignPro
         state["last"] = (psi, np.array(u, dtype=float))
         if state["psi0"] is None:
             state["psi0"] = psi
-            history.append(_entry(spec, problem, 0, state["best"], 0.0))
-            problem.notify(opt.name, history[-1])
+            if not history:  # a replayed start has its entry already
+                history.append(_entry(spec, problem, 0, state["best"], 0.0))
+                problem.notify(opt.name, history[-1])
         return psi, g
 
     def callback(*args):
         state["it"] += 1
+        if state["it"] < len(history):  # a replayed iteration: its entry, log line and checkpoint exist
+            return
         state["elapsed"] = time.perf_counter() - t0
         history.append(_entry(spec, problem, state["it"], state["best"], round(state["elapsed"], 3)))
         problem.notify(opt.name, history[-1])
         _log(opt, spec, problem, state)
         if checkpoint is not None:
             checkpoint({**{k: v for k, v in state.items() if k != "last"}, "x": state["x"].tolist(),
-                        "counters": problem.counters()})
+                        "counters": problem.counters(), "evaluations": problem.log.entries})
 
     remaining = spec.maxiter - state["it"]
     try:
@@ -293,6 +307,8 @@ def minimize_scipy(opt: AbstractOptimizer, spec: ScipyMethod, problem: DesignPro
         stop = _run(opt, spec, problem, fun, callback, x0, remaining, state, first)
     except BudgetSpent:
         stop = spec.budget_reason
+    finally:
+        problem.log = None
     if not math.isfinite(state["best"]) and "last" in state:  # no iterate was feasible: report the last
         state["best"], state["x"] = state["last"][0], state["last"][1]
     state.pop("last", None)

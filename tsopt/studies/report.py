@@ -12,6 +12,7 @@ system.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -26,13 +27,25 @@ def tight(r: Mapping, key: str = "psi") -> float:
     return r[f"{key}_tight"] if r.get(f"{key}_tight") is not None else r[key]
 
 
+def rank(r: Mapping) -> float:
+    """The (tight) psi of a run for ranking; a run without one (every evaluation failed) last."""
+    v = tight(r, "psi")
+    return math.inf if v is None else v
+
+
 def best_per_concept(runs: Sequence[Mapping]) -> dict[str, Mapping]:
     """The run with the lowest (tight) psi of each concept."""
     best: dict[str, Mapping] = {}
     for r in runs:
-        if r["concept"] not in best or tight(r, "psi") < tight(best[r["concept"]], "psi"):
+        if r["concept"] not in best or rank(r) < rank(best[r["concept"]]):
             best[r["concept"]] = r
     return best
+
+
+def number(v, fmt: str) -> str:
+    """A table cell: ``v`` in ``fmt``, or ``failed`` where a value is missing (its simulation failed;
+    the reason is in results.json beside it)."""
+    return "failed" if v is None else f"{v:{fmt}}"
 
 
 class StudyReport:
@@ -86,15 +99,19 @@ class StudyReport:
             psi = tight(r, "psi")
             cells = [r["concept"], r["optimizer"]] + [f"{p.get(k, float('nan')):.4g}" for k in names]
             fmt = self.psi_format
-            cells += [f"{psi:{fmt}}", f"{tight(r, 'psi_initial'):{fmt}}"]
+            cells += [number(psi, fmt), number(tight(r, "psi_initial"), fmt)]
             if by_concept:
                 ref = by_concept.get(r["concept"])
-                cells += [", ".join(f"{ref['params'][k]:g}" for k in names), f"{ref['psi']:{fmt}}"] if ref else ["", ""]
+                cells += [", ".join(f"{ref['params'][k]:g}" for k in names), number(ref["psi"], fmt)] if ref else ["", ""]
             b = best[r["concept"]]
             note = ""
-            excess = psi / tight(b, "psi") - 1
-            if excess > 1e-4:  # more than solver noise (psi and psi_tight agree to ~1e-8)
-                note = f"local minimum: {100 * excess:.2g} % above the best of this concept ({b['optimizer']})"
+            if r.get("every_evaluation_failed"):
+                note = "every evaluation failed (stop reason)"
+            elif psi is None:
+                note = f"the tight re-evaluation failed: {r.get('psi_tight_failure', '')}"
+            elif tight(b, "psi") is not None and psi / tight(b, "psi") - 1 > 1e-4:
+                # more than solver noise (psi and psi_tight agree to ~1e-8)
+                note = f"local minimum: {100 * (psi / tight(b, 'psi') - 1):.2g} % above the best of this concept ({b['optimizer']})"
             wall = f"{r['wall_s']:.1f}" + (" (lockstep group)" if r.get("wall_shared_with") else "")
             cells += [str(r["n_simulations"]), str(r["n_gradients"]), str(r["n_failed"]), wall, r["stop_reason"], note]
             lines.append("| " + " | ".join(cells) + " |")
@@ -107,7 +124,10 @@ class StudyReport:
             head = ["concept", *heads, "psi in this model"]
             lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
             for r in reference:
-                cells = [r["concept"]] + [f"{r['params'][k]:g}" for k in names] + [f"{r['psi']:{self.psi_format}}"]
+                psi = number(r["psi"], self.psi_format)
+                if r["psi"] is None:
+                    psi += f" ({r.get('failure_reason', '')})"
+                cells = [r["concept"]] + [f"{r['params'][k]:g}" for k in names] + [psi]
                 lines.append("| " + " | ".join(cells) + " |")
         if combined:
             design = ", ".join(f"{k} = {v:.4g}" for k, v in combined["params"].items())
@@ -115,7 +135,7 @@ class StudyReport:
                        else f"psi = {combined['psi']:.6g}")
             lines += ["", f"The separate optima applied together ({design}; structural from {combined['from']['structural']}, "
                       f"control from {combined['from']['controller']}): {outcome}, against the global "
-                      f"optimum's {combined['psi_global']:.6g} ({combined['from']['global']})."]
+                      f"optimum's {number(combined['psi_global'], '.6g')} ({combined['from']['global']})."]
         return "\n".join(lines) + "\n"
 
     def figures(self, out: Path, system, t: np.ndarray, x: np.ndarray, labels: Sequence[str], runs: Sequence[Mapping]) -> None:

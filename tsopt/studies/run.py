@@ -5,7 +5,9 @@
 
 from __future__ import annotations
 
+import json
 import logging
+import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -18,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 from tsopt.criteria import AbstractCriterion, AbstractMultiCriterion, UntilEvent
 from tsopt.dynamics.base import AbstractSystem
 from tsopt.integrate import Solver, simulate
-from tsopt.optim import DesignProblem, OptimizationResult, minimize_lockstep, psi_at_many
+from tsopt.optim import DesignProblem, OptimizationResult, minimize_lockstep, psi_and_reasons_at_many
 from tsopt.optim.gradients import check_sensitivity
 from tsopt.optim.multicriteria import criteria_at_many
 from tsopt.params import GROUPS, DesignSpace, design_parameters
@@ -28,6 +30,7 @@ from tsopt.studies.rundir import (
     CHECKPOINT,
     RunDirError,
     RunDirLock,
+    check_same_code,
     check_same_config,
     config_items,
     empty_checkpoint,
@@ -38,10 +41,12 @@ from tsopt.studies.rundir import (
 )
 from tsopt.studies.termination import pending
 from tsopt.studies.tracking.records import (
+    TEMPORARY,
     AbstractTracker,
     HistoryCSV,
     NullTracker,
     ObservedTracker,
+    code_version,
     provenance,
     write_atomic,
     write_json,
@@ -210,7 +215,12 @@ def _reference_psi(system, criterion, report: StudyReport, runs: Sequence[Mappin
     if not concepts:
         return None
     tr = simulate(system, criterion, _design_batch(system, [designs[c] for c in concepts]), solver=tight)
-    return [{"concept": c, "params": designs[c], "psi": float(v)} for c, v in zip(concepts, tr.psi)]
+    out = []
+    for c, v, failed, reason in zip(concepts, tr.psi.tolist(), tr.failed.tolist(), tr.reasons):
+        ok = not failed and math.isfinite(v)
+        out.append({"concept": c, "params": designs[c], "psi": v if ok else None,
+                    "failure_reason": "" if ok else (reason or "the criterion is not finite")})
+    return out
 
 
 def _figures(out: Path, report: StudyReport, system, criterion, solver, runs: Sequence[Mapping], n_points: int) -> None:
@@ -273,6 +283,13 @@ def _preflight(cfg: DictConfig, out: Path, resume: bool) -> dict:
     data = load_checkpoint(out)
     if data is not None:
         check_same_config(out, data["config"], items, "its checkpoint.json")
+        if check_same_code(out, data.get("code"), bool(cfg.resume_other_version)):
+            log.warning("resume=%s: continuing a checkpoint of other code (resume_other_version=true): %s",
+                        out, data.get("code"))
+            other = data.get("code")
+            data["code"] = code_version()
+            save_checkpoint(out, data)  # from here on the checkpoint is this code's
+            data["resumed_from_code"] = other  # provenance.json's resumption says so
         log.info("resuming from %s: finished %s", out / CHECKPOINT, sorted(data["done"]))
     else:
         stored = stored_config(out)
@@ -283,6 +300,28 @@ def _preflight(cfg: DictConfig, out: Path, resume: bool) -> dict:
     if cfg.analysis is None:
         resume_history(out / "history.csv", data)
     return data
+
+
+def _provenance(out: Path, cfg, seeds: Mapping, resume: bool, other_code: Mapping | None) -> dict:
+    """provenance.json: the first start's provenance; a resume keeps it and appends its own to
+    ``resumptions`` (with ``other_code``: the code version of the checkpoint it continued, where
+    ``resume_other_version=true`` let it differ)."""
+    now = provenance(cfg, seeds)
+    path = out / "provenance.json"
+    if not resume or not path.is_file():
+        return now
+    try:
+        first = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        first = None
+    if not isinstance(first, dict):
+        log.warning("resume: %s cannot be read; it is replaced by this start's provenance", path)
+        return now
+    resumption = {k: now[k] for k in ("started", "git", "sources", "tsopt", "host", "argv")}
+    resumption["other_version"] = other_code is not None
+    if other_code is not None:
+        resumption["checkpoint_code"] = dict(other_code)
+    return {**first, "resumptions": [*first.get("resumptions", []), resumption]}
 
 
 def run(cfg: DictConfig, output_dir: str | os.PathLike | None = None) -> dict:
@@ -308,11 +347,14 @@ def run(cfg: DictConfig, output_dir: str | os.PathLike | None = None) -> dict:
         stale = ["failed.json", "results.json"] + ([] if resume else [CHECKPOINT, "checkpoint.pkl"])
         for name in stale:
             (out / name).unlink(missing_ok=True)
+        for tmp in out.glob(".*.tmp"):  # a temporary file of a write that a kill interrupted
+            if TEMPORARY.fullmatch(tmp.name):
+                tmp.unlink(missing_ok=True)
         write_atomic(out / "config.yaml", OmegaConf.to_yaml(cfg))
         seeds = {k: v.seed for k, v in (cfg.benchmark.optimizer_configs.items() if cfg.benchmark else
                                         [("optimizer", cfg.optimizer)] if cfg.optimizer is not None else [])
                  if v is not None and "seed" in v}
-        write_json(out / "provenance.json", provenance(cfg, seeds))
+        write_json(out / "provenance.json", _provenance(out, cfg, seeds, resume, data.pop("resumed_from_code", None)))
         try:
             _check_run_settings(cfg)
             torch.set_num_threads(int(cfg.threads))
@@ -351,6 +393,8 @@ def _optimize(cfg: DictConfig, out: Path, data: dict, resume: bool) -> dict:
     tracker.start_study(str(cfg.experiment_name), OmegaConf.to_container(cfg, resolve=True), out)
     history = HistoryCSV(out / "history.csv", keep=resume)
     ckpt = _Checkpoint(out, data)
+    if not resume:  # the resolved config and the code version are on disk before the first iteration
+        ckpt.save()
     status = "FAILED"
     try:
         results, problems = _run_all(cfg, system, criterion, solver, jobs, lockstep,
@@ -366,10 +410,11 @@ def _optimize(cfg: DictConfig, out: Path, data: dict, resume: bool) -> dict:
 
 def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> dict:
     log.info("re-evaluating the optima and starts of %d run(s) at the tight tolerance (rtol %g) ...", len(results), tight.rtol)
-    psi_opt = psi_at_many(problems, [np.asarray(r.x) for r in results], tight)
-    psi_start = psi_at_many(problems, [p.x0 for p in problems], tight)
-    for r, a, b in zip(results, psi_opt, psi_start):
+    psi_opt, why_opt = psi_and_reasons_at_many(problems, [np.asarray(r.x) for r in results], tight)
+    psi_start, why_start = psi_and_reasons_at_many(problems, [p.x0 for p in problems], tight)
+    for r, a, b, why_a, why_b in zip(results, psi_opt, psi_start, why_opt, why_start):
         r.psi_tight, r.psi_initial_tight = a, b
+        r.psi_tight_failure, r.psi_initial_tight_failure = why_a, why_b
     runs = [r.to_dict() for r in results]
     multi = criterion.criterion if isinstance(criterion, UntilEvent) else criterion
     if isinstance(multi, AbstractMultiCriterion):  # psi_1..psi_n of every optimum, one tight solve
@@ -389,6 +434,8 @@ def _finish(cfg, out, system, criterion, solver, tight, results, problems) -> di
         "tight_solver": {"rtol": tight.rtol, "atol": tight.atol},
         "sensitivity": str(cfg.sensitivity.method),
         "n_failed": sum(r["n_failed"] for r in runs),
+        # runs that saw no successful simulation (their stop_reason says why); the CLI exits 3
+        "every_evaluation_failed": [_label(r["concept"], r["optimizer"]) for r in runs if r["every_evaluation_failed"]],
         "start": {"kind": str(cfg.start.kind), "seed": int(cfg.start.seed) if cfg.start.kind == "random" else None},
         "runs": runs,
     }

@@ -26,13 +26,17 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from tsopt.studies.tracking.records import HISTORY_FIELDS, write_atomic
+from tsopt.studies.tracking.records import HISTORY_FIELDS, code_version, write_atomic
 
 CHECKPOINT = "checkpoint.json"
 LEGACY_CHECKPOINT = "checkpoint.pkl"
-FORMAT, VERSION = "tsopt-checkpoint", 1
+# version 2 adds "code" (code_version) and holds the resolved config; a version-1 checkpoint is
+# read, and its unknown code version is refused unless resume_other_version=true
+FORMAT, VERSION = "tsopt-checkpoint", 2
+READS = (1, 2)
 # Top-level keys that cannot change a result: a resume may differ in them.
-NOT_HASHED = ("resume", "overwrite", "progress", "tracking", "figures", "plot_points", "checkpoint_every", "hydra")
+NOT_HASHED = ("resume", "overwrite", "resume_other_version", "progress", "tracking", "figures", "plot_points",
+              "checkpoint_every", "hydra")
 
 
 class RunDirError(ValueError):
@@ -84,8 +88,14 @@ def _flatten(node, prefix: str = "") -> dict:
 
 
 def config_items(cfg: DictConfig | Mapping) -> dict:
-    """The config as ``{dotted.key: value}`` (unresolved), without the keys in :data:`NOT_HASHED`."""
-    tree = OmegaConf.to_container(cfg, resolve=False) if isinstance(cfg, DictConfig) else dict(cfg)
+    """The config as ``{dotted.key: value}``, resolved (an interpolation counts with the value it
+    has now: ``t_end=${oc.env:TEND,40}`` resumed with another ``TEND`` is another config), without
+    the keys in :data:`NOT_HASHED` (whose interpolations, Hydra's among them, are not evaluated)."""
+    if isinstance(cfg, DictConfig):
+        kept = OmegaConf.masked_copy(cfg, [k for k in cfg if k not in NOT_HASHED])
+        tree = OmegaConf.to_container(kept, resolve=True)
+    else:
+        tree = dict(cfg)
     return _flatten({k: v for k, v in tree.items() if k not in NOT_HASHED})
 
 
@@ -133,7 +143,8 @@ def check_same_config(out: Path, stored: Mapping, items: Mapping, source: str) -
 
 
 def stored_config(out: Path) -> dict | None:
-    """The config items recorded in ``out/config.yaml`` (None when there is none)."""
+    """The config items recorded in ``out/config.yaml`` (None when there is none): the fallback of a
+    run killed before its first checkpoint, whose interpolations are evaluated now."""
     path = out / "config.yaml"
     if not path.is_file():
         return None
@@ -144,10 +155,34 @@ def stored_config(out: Path) -> dict | None:
                           "this is not a run directory tsopt can continue") from None
 
 
+# -- the code a run belongs to -------------------------------------------------------------------
+def _describe(code: Mapping | None) -> str:
+    if not code:
+        return "unknown code (a checkpoint written before tsopt recorded its code version)"
+    commit = code.get("commit") or "no git commit"
+    return (f"tsopt {code.get('tsopt')}, commit {str(commit)[:12]}{' with local changes' if code.get('dirty') else ''}, "
+            f"sources {code.get('sources')}")
+
+
+def check_same_code(out: Path, stored: Mapping | None, allow_other: bool) -> bool:
+    """Refuse a resume of a checkpoint written by other code unless ``allow_other``
+    (``resume_other_version=true``); True where the code differs (and it was allowed)."""
+    here = code_version()
+    if stored and stored.get("sources") == here["sources"]:
+        return False
+    if allow_other:
+        return True
+    raise RunDirError(
+        f"resume={out}: its checkpoint was written by other code ({_describe(stored)}; this is {_describe(here)}): "
+        "the records would mix two versions. Resume with the code that started it, start a new run directory, or "
+        "pass resume_other_version=true to continue anyway (recorded in provenance.json)"
+    )
+
+
 # -- checkpoints --------------------------------------------------------------------------------
 def empty_checkpoint(items: Mapping) -> dict:
     return {"format": FORMAT, "version": VERSION, "config_hash": config_hash(items), "config": dict(items),
-            "done": {}, "lbfgs": {}, "cma": {}}
+            "code": code_version(), "done": {}, "lbfgs": {}, "cma": {}}
 
 
 def _refuse(path: Path, why: str):
@@ -158,8 +193,8 @@ def _refuse(path: Path, why: str):
 def _valid(data, path: Path) -> dict:
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         _refuse(path, "no 'format': 'tsopt-checkpoint' header")
-    if data.get("version") != VERSION:
-        _refuse(path, f"version {data.get('version')!r}, this tsopt reads version {VERSION}")
+    if data.get("version") not in READS:
+        _refuse(path, f"version {data.get('version')!r}, this tsopt reads versions {list(READS)}")
     shapes = {"config_hash": str, "config": dict, "done": dict, "lbfgs": dict, "cma": dict}
     for key, kind in shapes.items():
         if not isinstance(data.get(key), kind):

@@ -14,8 +14,10 @@ import csv
 import datetime as _dt
 import json
 import logging
+import math
 import os
 import platform
+import re
 import secrets
 import socket
 import subprocess
@@ -26,6 +28,11 @@ from pathlib import Path
 log = logging.getLogger("tsopt")
 
 HISTORY_FIELDS = ("concept", "optimizer", "iteration", "n_simulations", "psi_best", "elapsed_s")
+
+
+#: the name of :func:`write_atomic`'s temporary file, ``.<name>.<16 hex digits>.tmp`` (a kill
+#: between its creation and the rename leaves one behind; a run removes them from its directory)
+TEMPORARY = re.compile(r"\..+\.[0-9a-f]{16}\.tmp")
 
 
 def write_atomic(path: Path, text: str | bytes) -> None:
@@ -50,8 +57,21 @@ def write_atomic(path: Path, text: str | bytes) -> None:
         raise
 
 
+def json_safe(obj):
+    """``obj`` with every non-finite float (NaN, inf) as ``None``: JSON has no such numbers, and a
+    record that holds one (a failed design's psi) must still be written. Where a value is
+    ``None`` for a reason, the record carries the reason beside it (``psi_tight_failure``, ...)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
+
+
 def write_json(path: Path, obj) -> None:
-    write_atomic(path, json.dumps(obj, indent=2, allow_nan=False, default=str))
+    write_atomic(path, json.dumps(json_safe(obj), indent=2, allow_nan=False, default=str))
 
 
 class HistoryCSV:
@@ -71,7 +91,7 @@ class HistoryCSV:
             os.fsync(fh.fileno())
 
 
-def _git_commit() -> dict:
+def git_commit() -> dict:
     here = Path(__file__).resolve().parent
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
@@ -100,6 +120,15 @@ def source_digest() -> str:
     return digest.hexdigest()[:12]
 
 
+def code_version() -> dict:
+    """What code this process runs: the tsopt version, the git commit (and whether tsopt's files
+    differ from it) and the digest of every tsopt source file (:func:`source_digest`), which
+    decides: two processes with the same digest run the same code."""
+    import tsopt
+
+    return {"tsopt": tsopt.__version__, **git_commit(), "sources": source_digest()}
+
+
 def provenance(cfg=None, seeds: Mapping | None = None) -> dict:
     """Versions, git commit, seeds, device and command line of this process."""
     import cma
@@ -113,7 +142,7 @@ def provenance(cfg=None, seeds: Mapping | None = None) -> dict:
 
     return {
         "tsopt": tsopt.__version__,
-        "git": _git_commit(),
+        "git": git_commit(),
         "sources": source_digest(),
         "python": platform.python_version(),
         "torch": torch.__version__,

@@ -9,7 +9,7 @@ import numpy as np
 
 from tsopt.params import design_parameters
 from tsopt.studies.plots import plot_convergence
-from tsopt.studies.report import StudyReport, best_per_concept
+from tsopt.studies.report import StudyReport, best_per_concept, number
 from tsopt.systems.pendulum.model import TABLE4
 from tsopt.systems.pendulum.plots import plot_pendulum, plot_pendulum_concepts, plot_pendulum_designs, plot_phase_portraits
 
@@ -25,7 +25,7 @@ class PendulumReport(StudyReport):
 
     def figures(self, out: Path, system, t: np.ndarray, x: np.ndarray, labels: Sequence[str], runs: Sequence[Mapping]) -> None:
         nominal = {k: float(v.detach().reshape(-1)[0]) for k, v in design_parameters(system).items()}
-        psi0 = runs[0]["psi_initial"] if runs else float("nan")
+        psi0 = runs[0]["psi_initial"] if runs and runs[0]["psi_initial"] is not None else float("nan")
         plot_pendulum(
             t, x[:, 0],
             f"Elastic pendulum, original design {_design(nominal)}: psi = {psi0:.5g} rad$^2$ s (cf. paper Figure 7)\n"
@@ -34,7 +34,7 @@ class PendulumReport(StudyReport):
         )
         curves: dict[str, dict[str, np.ndarray]] = {}
         for i, r in enumerate(runs, start=1):
-            label = f"{r['optimizer']}: {_design(r['params'])}, psi={r['psi']:.4g}"
+            label = f"{r['optimizer']}: {_design(r['params'])}, psi={number(r['psi'], '.4g')}"
             curves.setdefault(r["concept"], {"original": x[:, 0]})[label] = x[:, i]
         plot_pendulum_designs(t, curves, out / "fig8_optimized.png",
                               f"Elastic pendulum, optimized designs (cf. paper Figure 8); {UNITS}")
@@ -44,7 +44,7 @@ class PendulumReport(StudyReport):
         gains = {f"original {_design(nominal)}": nominal["k"]}
         for concept, r in best.items():
             label = f"{concept} ({r['optimizer']}) {_design(r['params'])}"
-            designs[label] = (x[:, index[id(r)]], r["psi"])
+            designs[label] = (x[:, index[id(r)]], float("nan") if r["psi"] is None else r["psi"])
             gains[label] = r["params"]["k"]
         plot_pendulum_concepts(t, designs, gains, out / "concepts.png",
                                f"Elastic pendulum: the best design of each concept against the original; {UNITS}")

@@ -29,7 +29,7 @@ from tsopt.dynamics.tether import elastic_energy
 from tsopt.integrate import Solver, simulate
 from tsopt.params import design_parameters
 from tsopt.studies.plots import line_color, plot_convergence, plt, save
-from tsopt.studies.report import StudyReport, tight
+from tsopt.studies.report import StudyReport, rank, tight
 from tsopt.systems.tss.criteria import TSSAttitudeCriterion, TSSEnergyCriterion
 from tsopt.systems.tss.parameters import GAIN_UNITS
 
@@ -95,9 +95,9 @@ class TSSLongitudinalReport(StudyReport):
             cells += [f"{paper['optimized']:g}", f"{paper['limits'][0]:g}; {paper['limits'][1]:g}",
                       f"{p.lower.item():g}; {p.upper.item():g}"]
             lines.append("| " + " | ".join(cells) + " |")
-        if runs:
-            b = min(runs, key=lambda r: tight(r, "psi"))
-            psi0, psi1 = tight(b, "psi_initial"), tight(b, "psi")
+        b = min(runs, key=rank) if runs else None
+        psi0, psi1 = (tight(b, "psi_initial"), tight(b, "psi")) if b else (None, None)
+        if psi0 is not None and psi1 is not None:
             lines += ["", f"psi falls from {psi0:.8g} to {psi1:.8g} J s ({100 * (psi1 / psi0 - 1):+.3g} %, best: "
                       f"{b['optimizer']}). Most of psi is the large-scale swing, which the winch hardly changes "
                       "(experiments/tss/README.md)."]

@@ -1,0 +1,215 @@
+"""A failed design is a result to the end, and a resume is honest about what it resumes.
+
+- runs whose designs fail (a final condition that never fires, a step budget no design meets)
+  still end with results.json: the failed values are null with their reasons beside them, the
+  stop reason says that every evaluation failed, and the command's exit status is 3;
+- finite differences count every failed solve, the perturbed copies too;
+- a resume compares the resolved config (an environment variable read by an interpolation
+  counts) and the code version of the checkpoint; provenance.json keeps every resumption;
+- an L-BFGS-B run killed by SIGKILL and resumed ends bit for bit where the uninterrupted run ends
+  (the checkpoint's evaluation log is replayed).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_module
+
+import tsopt
+from tsopt.config import register_configs
+from tsopt.studies.rundir import RunDirError
+from tsopt.studies.run import run
+from tsopt.studies.tracking.records import write_json
+
+TINY = ["system.model.t_end=4", "progress=false", "figures=false"]
+NEVER = "system.final_condition={_target_: tsopt.ZeroCrossing, state: theta, count: 1000}"
+
+
+def _cfg(overrides):
+    register_configs()
+    with initialize_config_module(config_module="tsopt.conf", version_base=None):
+        return compose("config", overrides=overrides)
+
+
+def _cli(tmp_path, *overrides, env=None, timeout=240):
+    cmd = [sys.executable, "-m", "tsopt.cli", *overrides]
+    return subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, **(env or {})})
+
+
+def _strip_times(record: dict) -> dict:
+    rec = json.loads(json.dumps(record))
+    for r in rec["runs"]:
+        r.pop("wall_s")
+        for h in r["history"]:
+            h.pop("elapsed_s", None)
+    return rec
+
+
+# -- failed designs are values with reasons ------------------------------------------------------
+def test_a_condition_that_never_fires_ends_with_results_and_exit_status_3(tmp_path):
+    # old code: _reference_psi stored NaN, write_json(allow_nan=False) raised at the last step: no
+    # results.json, results.md beside failed.json, exit 1
+    out = tmp_path / "run"
+    proc = _cli(tmp_path, f"hydra.run.dir={out}", "system=pendulum", "concept=controller", "optimizer=lbfgsb",
+                "optimizer.maxiter=2", NEVER, *TINY)
+    assert proc.returncode == 3, proc.stderr[-2000:]
+    assert "every evaluation of controller/lbfgsb failed" in proc.stderr
+    assert not (out / "failed.json").exists()
+    record = json.loads((out / "results.json").read_text())
+    r = record["runs"][0]
+    assert record["every_evaluation_failed"] == ["controller/lbfgsb"] and r["every_evaluation_failed"]
+    assert r["stop_reason"].startswith("every evaluation failed (1 of 1 simulations: 1x final condition not reached")
+    assert r["psi"] is None and r["psi_initial"] is None and not r["feasible"]
+    assert r["psi_tight"] is None and "no 1000th zero crossing of theta" in r["psi_tight_failure"]
+    (ref,) = record["paper_table4"]  # the reference design fails too: null with its reason
+    assert ref["psi"] is None and "final condition not reached" in ref["failure_reason"]
+    table = (out / "results.md").read_text()
+    assert "failed" in table and "every evaluation failed" in table
+
+
+@pytest.mark.parametrize("optimizer", ["lbfgsb", "cmaes"])
+def test_a_run_whose_every_evaluation_failed_says_so(optimizer, tmp_path):
+    # old code: psi 1e10 (the failure penalty) with "CONVERGENCE: NORM OF PROJECTED GRADIENT <= PGTOL",
+    # CMA-ES "tolfun"; only feasible=False hinted at it
+    extra = ["optimizer.maxiter=2", "optimizer.popsize=4"] if optimizer == "cmaes" else ["optimizer.maxiter=2"]
+    record = run(_cfg(["system=tmd", "concept=structural", f"optimizer={optimizer}", *extra, "solver.max_steps=1",
+                       "progress=false", "figures=false"]), output_dir=tmp_path)
+    r = record["runs"][0]
+    assert r["every_evaluation_failed"] and record["every_evaluation_failed"] == [f"structural/{optimizer}"]
+    assert r["stop_reason"].startswith("every evaluation failed") and "solver.max_steps=1" in r["stop_reason"]
+    assert r["psi"] is None and r["n_failed"] == r["n_simulations"] > 0
+    # the tight re-evaluation has no step budget: the start's psi there is a number
+    assert r["psi_initial_tight"] > 0 and r["psi_initial_tight_failure"] == ""
+
+
+def test_a_run_with_a_successful_evaluation_is_not_marked(tmp_path):
+    record = run(_cfg(["system=tmd", "concept=structural", "optimizer=lbfgsb", "optimizer.maxiter=1",
+                       "progress=false", "figures=false"]), output_dir=tmp_path)
+    assert record["every_evaluation_failed"] == [] and not record["runs"][0]["every_evaluation_failed"]
+    assert record["runs"][0]["psi"] > 0 and record["runs"][0]["psi_tight_failure"] == ""
+
+
+def test_finite_differences_count_every_failed_solve():
+    # old code: 3 solves (the design and its two perturbed copies) counted, n_failed 1
+    system = tsopt.ElasticPendulum(t_end=4.0)
+    space = tsopt.DesignSpace.for_concept(system, "controller")
+    problem = tsopt.DesignProblem(system, tsopt.SquaredStateIntegral("theta"), space, sensitivity="fd",
+                                  solver=tsopt.Solver(max_steps=1))
+    psi, g = problem.value_and_grad(space.start())
+    assert problem.n_simulations == 3 and problem.n_failed == 3
+    assert sum(problem.failure_reasons.values()) == 3 and psi == problem.failure_penalty
+
+
+def test_records_write_non_finite_numbers_as_null(tmp_path):
+    # old code: ValueError "Out of range float values are not JSON compliant"
+    write_json(tmp_path / "r.json", {"a": float("nan"), "b": [1.0, float("inf"), {"c": np.float64("-inf")}]})
+    assert json.loads((tmp_path / "r.json").read_text()) == {"a": None, "b": [1.0, None, {"c": None}]}
+
+
+# -- resume compares what ran ------------------------------------------------------------------
+def test_resume_compares_the_resolved_config(tmp_path, monkeypatch):
+    # old code: the hash of the unresolved config: ${oc.env:TEND,4} resumed with another TEND was accepted
+    args = ["system=tmd", "concept=structural", "optimizer=lbfgsb", "optimizer.maxiter=1", "progress=false",
+            "figures=false", "system.model.t_end=${oc.env:TSOPT_TEST_TEND,40}"]
+    monkeypatch.setenv("TSOPT_TEST_TEND", "40")
+    run(_cfg(args), output_dir=tmp_path)
+    monkeypatch.setenv("TSOPT_TEST_TEND", "10")
+    with pytest.raises(RunDirError, match=r"differing keys: system\.model\.t_end \(40.0 there, 10.0 here\)"):
+        run(_cfg([*args, f"resume={tmp_path}"]))
+    monkeypatch.setenv("TSOPT_TEST_TEND", "40")
+    again = run(_cfg([*args, f"resume={tmp_path}"]))  # the same value: accepted, the finished run reused
+    assert again["runs"][0]["n_simulations"] >= 1
+
+
+def test_resume_of_other_code_is_refused_unless_asked_and_provenance_keeps_each_resumption(tmp_path):
+    # old code: no code version in the checkpoint; provenance.json overwritten by every resume
+    args = ["system=tmd", "concept=structural", "optimizer=lbfgsb", "optimizer.maxiter=1", "progress=false",
+            "figures=false"]
+    run(_cfg(args), output_dir=tmp_path)
+    first = json.loads((tmp_path / "provenance.json").read_text())
+    ckpt = json.loads((tmp_path / "checkpoint.json").read_text())
+    assert ckpt["code"]["sources"] == first["sources"]
+    ckpt["code"] = {**ckpt["code"], "sources": "0123456789ab", "commit": "f" * 40}  # as another commit wrote it
+    (tmp_path / "checkpoint.json").write_text(json.dumps(ckpt))
+    with pytest.raises(RunDirError, match="written by other code .*sources 0123456789ab.*resume_other_version=true"):
+        run(_cfg([*args, f"resume={tmp_path}"]))
+    run(_cfg([*args, f"resume={tmp_path}", "resume_other_version=true"]))
+    run(_cfg([*args, f"resume={tmp_path}"]))  # the checkpoint now carries this code: no refusal
+    prov = json.loads((tmp_path / "provenance.json").read_text())
+    assert prov["started"] == first["started"] and prov["git"] == first["git"]  # the first start's, kept
+    assert [r["other_version"] for r in prov["resumptions"]] == [True, False]
+    assert prov["resumptions"][0]["checkpoint_code"]["sources"] == "0123456789ab"
+
+
+def test_a_temporary_file_of_a_killed_write_is_removed_on_resume(tmp_path):
+    args = ["system=tmd", "concept=structural", "optimizer=lbfgsb", "optimizer.maxiter=1", "progress=false",
+            "figures=false"]
+    run(_cfg(args), output_dir=tmp_path)
+    stale = tmp_path / ".checkpoint.json.0123456789abcdef.tmp"
+    stale.write_text("{half")
+    mine = tmp_path / ".notes.tmp"  # not a name write_atomic makes: left alone
+    mine.write_text("keep")
+    run(_cfg([*args, f"resume={tmp_path}"]))
+    assert not stale.exists() and mine.exists()
+
+
+# -- deterministic optimizers resume bit for bit ---------------------------------------------
+def test_lbfgsb_resumed_after_sigkill_equals_the_uninterrupted_run(tmp_path):
+    # old code: restarted from the best iterate without scipy's memory: 0.746139 against 0.734854
+    args = ["concept=global", "optimizer=lbfgsb", "optimizer.maxiter=12", *TINY,
+            "solver.backend=scipy"]  # the slower backend, so that the kill lands part-way
+    killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "tsopt.cli", f"hydra.run.dir={killed}", *args]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt, deadline, iterations = killed / "checkpoint.json", time.time() + 240, 0
+    try:
+        while time.time() < deadline and proc.poll() is None:
+            if ckpt.exists():
+                try:
+                    state = next(iter(json.loads(ckpt.read_bytes())["lbfgs"].values()), None)
+                except ValueError:
+                    state = None
+                iterations = 0 if not state else state["it"]
+                if iterations >= 3:
+                    break
+            time.sleep(0.02)
+        assert proc.poll() is None, "the run finished before it could be killed; raise maxiter"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    assert not (killed / "results.json").exists() and iterations >= 3
+    resumed = run(_cfg([*args, f"resume={killed}"]))
+    fresh = run(_cfg(args), output_dir=tmp_path / "fresh")
+    assert resumed["runs"][0]["history"][-1]["iteration"] > iterations  # it went on after the replay
+    assert _strip_times(resumed) == _strip_times(fresh)
+    rows = (killed / "history.csv").read_text().splitlines()
+    assert len(rows) == 1 + len(fresh["runs"][0]["history"])  # no replayed iteration written twice
+
+
+@pytest.mark.parametrize("name", ["lbfgsb", "slsqp", "trust_constr", "newton"])
+def test_deterministic_optimizers_resume_bit_for_bit_from_any_checkpoint(name):
+    # the in-process form of the kill: every checkpoint the run wrote is resumed, each to the end
+    system = tsopt.TunedMassDamper()
+    space = tsopt.DesignSpace.for_concept(system, "structural")
+
+    def problem():
+        return tsopt.DesignProblem(system, tsopt.SquaredStateIntegral("x1"), space, name="structural")
+
+    opt = tsopt.get_optimizer(name, maxiter=6)
+    states = []
+    whole = opt.minimize(problem(), checkpoint=lambda s: states.append(json.loads(json.dumps(s))))
+    assert len(states) >= 2
+    for state in states[:-1]:
+        res = opt.minimize(problem(), resume=state)
+        assert res.x == whole.x and res.psi == whole.psi and res.n_simulations == whole.n_simulations
+        assert res.n_hessp == whole.n_hessp and res.stop_reason == whole.stop_reason
+        assert [h["psi_best"] for h in res.history] == [h["psi_best"] for h in whole.history]
