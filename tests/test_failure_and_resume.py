@@ -25,8 +25,8 @@ from hydra import compose, initialize_config_module
 
 import tsopt
 from tsopt.config import register_configs
-from tsopt.studies.rundir import RunDirError
 from tsopt.studies.run import run
+from tsopt.studies.rundir import RunDirError
 from tsopt.studies.tracking.records import write_json
 
 TINY = ["system.model.t_end=4", "progress=false", "figures=false"]
