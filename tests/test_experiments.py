@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_module
+from killing import kill_when
 
 import tsopt
 from tsopt.config import register_configs
@@ -138,23 +138,12 @@ def test_cmaes_resume_after_kill_equals_uninterrupted(tmp_path):
             "solver.backend=scipy"]  # the slower backend, so that the kill lands part-way
     killed = tmp_path / "killed"
     cmd = [sys.executable, "-m", "tsopt.cli", f"hydra.run.dir={killed}", *args]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    ckpt, deadline, generations = killed / "checkpoint.json", time.time() + 240, 0
-    try:
-        while time.time() < deadline and proc.poll() is None:
-            if ckpt.exists():
-                try:
-                    states = next(iter(json.loads(ckpt.read_bytes())["cma"].values()), None)
-                except ValueError:
-                    states = None
-                generations = 0 if not states else len(states[0]["history"]) - 1
-                if generations >= 4:
-                    break
-            time.sleep(0.05)
-        assert proc.poll() is None, "the run finished before it could be killed; raise maxiter"
-        os.kill(proc.pid, signal.SIGKILL)
-    finally:
-        proc.wait(timeout=30)
+
+    def generations_done(data):
+        states = next(iter(data["cma"].values()), None)
+        return 0 if not states else len(states[0]["history"]) - 1
+
+    generations = kill_when(cmd, tmp_path, killed / "checkpoint.json", generations_done, 4)
     assert not (killed / "results.json").exists() and generations >= 4
     rows = list(csv.DictReader((killed / "history.csv").open()))
     assert len(rows) >= generations  # a valid partial history survives the kill

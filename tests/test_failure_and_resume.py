@@ -14,29 +14,21 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_module
+from hydra_config import compose_config
+from killing import kill_when
 
 import tsopt
-from tsopt.config import register_configs
 from tsopt.studies.run import run
 from tsopt.studies.rundir import RunDirError
 from tsopt.studies.tracking.records import write_json
 
 TINY = ["system.model.t_end=4", "progress=false", "figures=false"]
 NEVER = "system.final_condition={_target_: tsopt.ZeroCrossing, state: theta, count: 1000}"
-
-
-def _cfg(overrides):
-    register_configs()
-    with initialize_config_module(config_module="tsopt.conf", version_base=None):
-        return compose("config", overrides=overrides)
 
 
 def _cli(tmp_path, *overrides, env=None, timeout=240):
@@ -81,7 +73,7 @@ def test_a_run_whose_every_evaluation_failed_says_so(optimizer, tmp_path):
     # old code: psi 1e10 (the failure penalty) with "CONVERGENCE: NORM OF PROJECTED GRADIENT <= PGTOL",
     # CMA-ES "tolfun"; only feasible=False hinted at it
     extra = ["optimizer.maxiter=2", "optimizer.popsize=4"] if optimizer == "cmaes" else ["optimizer.maxiter=2"]
-    record = run(_cfg(["system=tmd", "concept=structural", f"optimizer={optimizer}", *extra, "solver.max_steps=1",
+    record = run(compose_config(["system=tmd", "concept=structural", f"optimizer={optimizer}", *extra, "solver.max_steps=1",
                        "progress=false", "figures=false"]), output_dir=tmp_path)
     r = record["runs"][0]
     assert r["every_evaluation_failed"] and record["every_evaluation_failed"] == [f"structural/{optimizer}"]
@@ -92,7 +84,7 @@ def test_a_run_whose_every_evaluation_failed_says_so(optimizer, tmp_path):
 
 
 def test_a_run_with_a_successful_evaluation_is_not_marked(tmp_path):
-    record = run(_cfg(["system=tmd", "concept=structural", "optimizer=lbfgsb", "optimizer.maxiter=1",
+    record = run(compose_config(["system=tmd", "concept=structural", "optimizer=lbfgsb", "optimizer.maxiter=1",
                        "progress=false", "figures=false"]), output_dir=tmp_path)
     assert record["every_evaluation_failed"] == [] and not record["runs"][0]["every_evaluation_failed"]
     assert record["runs"][0]["psi"] > 0 and record["runs"][0]["psi_tight_failure"] == ""
@@ -121,12 +113,12 @@ def test_resume_compares_the_resolved_config(tmp_path, monkeypatch):
     args = ["system=tmd", "concept=structural", "optimizer=lbfgsb", "optimizer.maxiter=1", "progress=false",
             "figures=false", "system.model.t_end=${oc.env:TSOPT_TEST_TEND,40}"]
     monkeypatch.setenv("TSOPT_TEST_TEND", "40")
-    run(_cfg(args), output_dir=tmp_path)
+    run(compose_config(args), output_dir=tmp_path)
     monkeypatch.setenv("TSOPT_TEST_TEND", "10")
     with pytest.raises(RunDirError, match=r"differing keys: system\.model\.t_end \(40.0 there, 10.0 here\)"):
-        run(_cfg([*args, f"resume={tmp_path}"]))
+        run(compose_config([*args, f"resume={tmp_path}"]))
     monkeypatch.setenv("TSOPT_TEST_TEND", "40")
-    again = run(_cfg([*args, f"resume={tmp_path}"]))  # the same value: accepted, the finished run reused
+    again = run(compose_config([*args, f"resume={tmp_path}"]))  # the same value: accepted, the finished run reused
     assert again["runs"][0]["n_simulations"] >= 1
 
 
@@ -134,16 +126,16 @@ def test_resume_of_other_code_is_refused_unless_asked_and_provenance_keeps_each_
     # old code: no code version in the checkpoint; provenance.json overwritten by every resume
     args = ["system=tmd", "concept=structural", "optimizer=lbfgsb", "optimizer.maxiter=1", "progress=false",
             "figures=false"]
-    run(_cfg(args), output_dir=tmp_path)
+    run(compose_config(args), output_dir=tmp_path)
     first = json.loads((tmp_path / "provenance.json").read_text())
     ckpt = json.loads((tmp_path / "checkpoint.json").read_text())
     assert ckpt["code"]["sources"] == first["sources"]
     ckpt["code"] = {**ckpt["code"], "sources": "0123456789ab", "commit": "f" * 40}  # as another commit wrote it
     (tmp_path / "checkpoint.json").write_text(json.dumps(ckpt))
     with pytest.raises(RunDirError, match="written by other code .*sources 0123456789ab.*resume_other_version=true"):
-        run(_cfg([*args, f"resume={tmp_path}"]))
-    run(_cfg([*args, f"resume={tmp_path}", "resume_other_version=true"]))
-    run(_cfg([*args, f"resume={tmp_path}"]))  # the checkpoint now carries this code: no refusal
+        run(compose_config([*args, f"resume={tmp_path}"]))
+    run(compose_config([*args, f"resume={tmp_path}", "resume_other_version=true"]))
+    run(compose_config([*args, f"resume={tmp_path}"]))  # the checkpoint now carries this code: no refusal
     prov = json.loads((tmp_path / "provenance.json").read_text())
     assert prov["started"] == first["started"] and prov["git"] == first["git"]  # the first start's, kept
     assert [r["other_version"] for r in prov["resumptions"]] == [True, False]
@@ -153,12 +145,12 @@ def test_resume_of_other_code_is_refused_unless_asked_and_provenance_keeps_each_
 def test_a_temporary_file_of_a_killed_write_is_removed_on_resume(tmp_path):
     args = ["system=tmd", "concept=structural", "optimizer=lbfgsb", "optimizer.maxiter=1", "progress=false",
             "figures=false"]
-    run(_cfg(args), output_dir=tmp_path)
+    run(compose_config(args), output_dir=tmp_path)
     stale = tmp_path / ".checkpoint.json.0123456789abcdef.tmp"
     stale.write_text("{half")
     mine = tmp_path / ".notes.tmp"  # not a name write_atomic makes: left alone
     mine.write_text("keep")
-    run(_cfg([*args, f"resume={tmp_path}"]))
+    run(compose_config([*args, f"resume={tmp_path}"]))
     assert not stale.exists() and mine.exists()
 
 
@@ -169,26 +161,15 @@ def test_lbfgsb_resumed_after_sigkill_equals_the_uninterrupted_run(tmp_path):
             "solver.backend=scipy"]  # the slower backend, so that the kill lands part-way
     killed = tmp_path / "killed"
     cmd = [sys.executable, "-m", "tsopt.cli", f"hydra.run.dir={killed}", *args]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    ckpt, deadline, iterations = killed / "checkpoint.json", time.time() + 240, 0
-    try:
-        while time.time() < deadline and proc.poll() is None:
-            if ckpt.exists():
-                try:
-                    state = next(iter(json.loads(ckpt.read_bytes())["lbfgs"].values()), None)
-                except ValueError:
-                    state = None
-                iterations = 0 if not state else state["it"]
-                if iterations >= 3:
-                    break
-            time.sleep(0.02)
-        assert proc.poll() is None, "the run finished before it could be killed; raise maxiter"
-        os.kill(proc.pid, signal.SIGKILL)
-    finally:
-        proc.wait(timeout=30)
+
+    def iterations_done(data):
+        state = next(iter(data["lbfgs"].values()), None)
+        return 0 if not state else state["it"]
+
+    iterations = kill_when(cmd, tmp_path, killed / "checkpoint.json", iterations_done, 3)
     assert not (killed / "results.json").exists() and iterations >= 3
-    resumed = run(_cfg([*args, f"resume={killed}"]))
-    fresh = run(_cfg(args), output_dir=tmp_path / "fresh")
+    resumed = run(compose_config([*args, f"resume={killed}"]))
+    fresh = run(compose_config(args), output_dir=tmp_path / "fresh")
     assert resumed["runs"][0]["history"][-1]["iteration"] > iterations  # it went on after the replay
     assert _strip_times(resumed) == _strip_times(fresh)
     rows = (killed / "history.csv").read_text().splitlines()
