@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_module
+from hydra_config import strip_times
 from killing import kill_when
 
 import tsopt
@@ -29,16 +30,6 @@ def _cfg(overrides):
     register_configs()
     with initialize_config_module(config_module="tsopt.conf", version_base=None):
         return compose("config", overrides=overrides)
-
-
-def _strip_times(record: dict) -> dict:
-    """results.json without wall-clock fields (everything else must be bit for bit equal)."""
-    rec = json.loads(json.dumps(record))
-    for r in rec["runs"]:
-        r.pop("wall_s")
-        for h in r["history"]:
-            h.pop("elapsed_s", None)
-    return rec
 
 
 # -- 1. run records -------------------------------------------------------------------------
@@ -150,14 +141,14 @@ def test_cmaes_resume_after_kill_equals_uninterrupted(tmp_path):
     resumed = run(_cfg([*args, f"resume={killed}"]))
     fresh = run(_cfg(args), output_dir=tmp_path / "fresh")
     assert resumed["runs"][0]["stop_reason"].startswith("maxiter")
-    assert _strip_times(resumed) == _strip_times(fresh)
+    assert strip_times(resumed) == strip_times(fresh)
 
 
 def test_lbfgsb_resume_keeps_history(tmp_path):
     args = ["concept=global", "optimizer=lbfgsb", "optimizer.maxiter=3", *TINY]
     first = run(_cfg(args), output_dir=tmp_path)
     again = run(_cfg([*args, "resume=true"]), output_dir=tmp_path)  # finished: reused, not rerun
-    assert _strip_times(first) == _strip_times(again)
+    assert strip_times(first) == strip_times(again)
 
 
 # -- 6. bad input: one message naming key, value and what is allowed; no traceback ----------
@@ -237,7 +228,7 @@ def test_same_config_and_seed_bit_for_bit(tmp_path):
             "benchmark.optimizer_configs.cmaes.maxiter=3", "benchmark.optimizer_configs.cmaes.popsize=4"]
     a = run(_cfg(args), output_dir=tmp_path / "a")
     b = run(_cfg(args), output_dir=tmp_path / "b")
-    assert _strip_times(a) == _strip_times(b)
+    assert strip_times(a) == strip_times(b)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])

@@ -19,7 +19,7 @@ import sys
 
 import numpy as np
 import pytest
-from hydra_config import compose_config
+from hydra_config import compose_config, strip_times
 from killing import kill_when
 
 import tsopt
@@ -35,15 +35,6 @@ def _cli(tmp_path, *overrides, env=None, timeout=240):
     cmd = [sys.executable, "-m", "tsopt.cli", *overrides]
     return subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=timeout,
                           env={**os.environ, **(env or {})})
-
-
-def _strip_times(record: dict) -> dict:
-    rec = json.loads(json.dumps(record))
-    for r in rec["runs"]:
-        r.pop("wall_s")
-        for h in r["history"]:
-            h.pop("elapsed_s", None)
-    return rec
 
 
 # -- failed designs are values with reasons ------------------------------------------------------
@@ -171,7 +162,7 @@ def test_lbfgsb_resumed_after_sigkill_equals_the_uninterrupted_run(tmp_path):
     resumed = run(compose_config([*args, f"resume={killed}"]))
     fresh = run(compose_config(args), output_dir=tmp_path / "fresh")
     assert resumed["runs"][0]["history"][-1]["iteration"] > iterations  # it went on after the replay
-    assert _strip_times(resumed) == _strip_times(fresh)
+    assert strip_times(resumed) == strip_times(fresh)
     rows = (killed / "history.csv").read_text().splitlines()
     assert len(rows) == 1 + len(fresh["runs"][0]["history"])  # no replayed iteration written twice
 
