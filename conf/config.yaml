@@ -15,6 +15,10 @@ defaults:
 hydra:
   job:
     chdir: false
+  # the run (sweep) directory checked before Hydra creates it and logs into it: one line, no traceback
+  callbacks:
+    run_dir_check:
+      _target_: tsopt.cli.RunDirCheck
   # `tsopt --help`; ${tsopt_groups:} is tsopt.cli._config_groups (Hydra's $APP_CONFIG_GROUPS
   # would list the internal *_schema entries too)
   help:

@@ -474,7 +474,8 @@ def test_the_path_says_which_tangents_ran(pendulum):
     assert simulate(pendulum, THETA, solver=Solver(tangents="complex"), **fwd).path.tangents == "complex"
     assert simulate(pendulum, THETA).path.to_dict() == {
         "backend": "numba", "kernel": "dop853", "method": "DOP853", "gradient": "none", "tangents": "", "rtol": 1e-10,
-        "atol": 1e-12, "note": ""}
+        "atol": 1e-12, "note": "", "threads": kernels.numba_threads()}
+    assert simulate(pendulum, THETA, solver=Solver(threads=3)).path.threads == 3
     with pytest.raises(ValueError, match="solver.tangents='dual' is unknown"):
         Solver(tangents="dual")
 

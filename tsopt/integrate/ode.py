@@ -95,6 +95,9 @@ class SolvePath:
             code), ``"complex"`` (complex step), ``""`` without tangents.
         rtol, atol: the tolerances.
         note: why this path where a choice was made (e.g. what stopped a trace).
+        threads: the threads the compiled DOP853 spreads a batch over (``Solver.threads``, else
+            numba's thread count, which a parallel sweep caps per job: ``tsopt.cli``); 0 for the
+            other backends.
     """
 
     backend: str
@@ -105,6 +108,7 @@ class SolvePath:
     rtol: float = 0.0
     atol: float = 0.0
     note: str = ""
+    threads: int = 0
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -114,7 +118,61 @@ class SolvePath:
         if self.tangents:
             parts.append(f"tangents={self.tangents}")
         parts.append(f"rtol={self.rtol:g} atol={self.atol:g}")
+        if self.threads:
+            parts.append(f"threads={self.threads}")
         return " ".join(parts) + (f" ({self.note})" if self.note else "")
+
+
+#: the share of the available memory (``MemAvailable``) a batch may plan to use: the estimate is
+#: rough (:func:`solve_bytes`), and the rest of the process and the machine need some too
+MEMORY_SHARE = 0.8
+
+
+def solve_bytes(batch: int, columns: int, points: int, n_values: int, directions: int = 0) -> int:
+    """Bytes a batched solve holds at its peak (an estimate, to refuse a batch before allocating it).
+
+    ``batch`` members of ``columns`` extended-state components (``[x, q]``, with forward
+    sensitivities ``[x, q, S, S_q]``: ``(1 + h) (n + n_F)``) at ``points`` saved times, in float64,
+    twice (the backend's ``(B, T, m)`` output and the trajectory's ``(T, B, m)`` copy), plus per
+    member 24 bytes per state column and parameter value (``n_values``) per direction (the start, the
+    packed and prepared parameters, the complex-step rows, psi and the failure flags).
+
+    Calibrated on the tuned mass damper (compiled DOP853, peak RSS growth of one ``simulate``, torch
+    2.13, numba 0.68; 5 columns, 6 parameter values): values at 2 points 328 B per member (estimate
+    424), at 20 points 1.77 kB (1.86), at 200 points 16.2 B per member, column and point (estimate 16
+    plus the per-member term); forward sensitivities of 2 directions at 2 points 1.16 kB per member
+    (estimate 1.27), at 200 points 16.3 B per member, column and point. Autograd (backprop, adjoint) keeps more than this; the estimate is a lower
+    bound there.
+    """
+    per_member = 16 * columns * points + 24 * (1 + directions) * (columns // (1 + directions) + n_values)
+    return int(batch) * per_member
+
+
+def available_memory() -> int | None:
+    """``MemAvailable`` of ``/proc/meminfo`` (bytes), or None where there is none (not Linux)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_memory(subject: str, nbytes: float, detail: str, fix: str) -> None:
+    """Refuse, before allocating any of it, work that needs more than :data:`MEMORY_SHARE` of the
+    available memory: one line naming ``subject`` (the setting and its value), the estimate and what
+    it is made of (``detail``), what is allowed, and ``fix``. No check where the available memory is
+    unknown."""
+    available = available_memory()
+    if available is None or nbytes <= MEMORY_SHARE * available:
+        return
+    gib = 2.0**30
+    raise ValueError(
+        f"{subject} needs about {nbytes / gib:.3g} GiB ({detail}), more than the {MEMORY_SHARE * available / gib:.3g} GiB "
+        f"allowed ({MEMORY_SHARE:.0%} of the {available / gib:.3g} GiB MemAvailable); {fix}"
+    )
 
 
 def batch_size(values: Mapping[str, torch.Tensor]) -> int:

@@ -18,9 +18,11 @@ import torch
 from tsopt.criteria import AbstractCriterion, AbstractFinalCondition, NonSmoothCriterion, UntilEvent
 from tsopt.dynamics.base import AbstractSystem
 from tsopt.integrate.events import solve_until
-from tsopt.integrate.sensitivities import AbstractGradientMethod, get_gradient_method
+from tsopt.integrate.ode import check_memory, solve_bytes
+from tsopt.integrate.sensitivities import AbstractGradientMethod, ForwardSensitivity, get_gradient_method
 from tsopt.integrate.solver import Solver
 from tsopt.integrate.trajectory import Trajectory, solve
+from tsopt.params import design_parameters
 
 
 class _NullCriterion(AbstractCriterion):
@@ -44,8 +46,10 @@ def simulate(
         system: the model; its design parameters' values and constants are used where
             ``params`` has none.
         criterion: psi of eq. (6); ``None`` integrates the state only (psi = 0).
-        params: ``{name: tensor}`` overrides of design parameters or constants, each 0-d or
-            ``(B,)`` (a batch of designs, or of scenarios).
+        params: ``{name: value}`` overrides of design parameters or constants, each one value
+            (0-d) or ``B`` values (``(B,)``: a batch of designs, or of scenarios; one value of
+            shape ``(1,)`` serves every member). A tensor of another dtype, a Python number, list
+            or tuple, or a numpy array is taken as float64 (a tensor keeps its autograd graph).
         t_eval: output times (s), increasing, from 0 to ``t_end``; default ``[0, t_end]``.
         solver: integrator settings (default :class:`Solver()`).
         sensitivity: the gradient method: ``None`` (values only), ``"backprop"``, ``"adjoint"``,
@@ -69,21 +73,87 @@ def simulate(
         ``failed=True``, ``psi=NaN`` and a reason; it never raises.
 
     Raises:
-        ValueError: for settings that cannot run as asked (the message names the setting).
+        ValueError: for settings that cannot run as asked (the message names the setting), for
+            ``params`` whose batch sizes differ (naming them and their sizes) or that are not
+            numbers, and for a batch that would need more memory than is available (the estimate
+            of :func:`solve_memory`, before anything is allocated).
     """
     solver = solver or Solver()
     criterion = criterion if criterion is not None else _NullCriterion()
+    params, batch = batch_params(system, params)
     if isinstance(criterion, UntilEvent):
         if final_condition is not None:
             raise ValueError("simulate: the criterion is an UntilEvent with its own final condition; do not give "
                              "final_condition= as well")
         criterion, final_condition = criterion.criterion, criterion.condition
+    if isinstance(criterion, NonSmoothCriterion) and final_condition is None:
+        return _simulate_nonsmooth(system, criterion, params, t_eval, solver, sensitivity)  # checked in its solve
+    method = get_gradient_method(sensitivity, solver, wrt)
+    _check_batch_memory(system, criterion, params, batch, t_eval, method)
     if final_condition is not None:
-        method = get_gradient_method(sensitivity, solver, wrt)
         return solve_until(system, criterion, final_condition, params, t_eval, solver, method)
-    if isinstance(criterion, NonSmoothCriterion):
-        return _simulate_nonsmooth(system, criterion, params, t_eval, solver, sensitivity)
-    return solve(system, criterion, params, t_eval, solver, get_gradient_method(sensitivity, solver, wrt))
+    return solve(system, criterion, params, t_eval, solver, method)
+
+
+def batch_params(system: AbstractSystem, params: Mapping | None) -> tuple[dict[str, torch.Tensor] | None, int]:
+    """``params`` as float64 tensors on the system's device, each 0-d or ``(B,)``, and ``B``.
+
+    Raises:
+        ValueError: naming the parameters whose batch sizes differ and their sizes, a parameter of
+            more than one dimension, or a value that is not a number.
+    """
+    if not params:
+        return params, 1
+    ref = next(system.parameters(), None)
+    device = ref.device if ref is not None else None
+    out, sizes = {}, {}
+    for name, v in params.items():
+        if not isinstance(v, torch.Tensor):
+            try:
+                v = torch.as_tensor(v, dtype=torch.float64, device=device)
+            except (TypeError, ValueError, RuntimeError):
+                raise ValueError(f"simulate: params['{name}']={v!r} is not a number or a sequence of numbers") from None
+        elif not v.is_complex() and v.dtype != torch.float64:
+            v = v.to(torch.float64)
+        if v.ndim > 1:
+            raise ValueError(f"simulate: params['{name}'] has batch shape {tuple(v.shape)}; give one value (0-d) or one "
+                             f"per design (B,)")
+        if v.ndim == 1 and v.shape[0] != 1:
+            sizes[name] = v.shape[0]
+        out[name] = v
+    if len(set(sizes.values())) > 1:
+        given = ", ".join(f"{name} has {n} values" for name, n in sizes.items())
+        raise ValueError(f"simulate: params have different batch sizes: {given}; give each parameter one "
+                         f"value (0-d) or the same number B of values (one per design)")
+    return out, next(iter(sizes.values()), 1)
+
+
+def solve_memory(system: AbstractSystem, criterion: AbstractCriterion | None = None, batch: int = 1, *,
+                 t_eval: Sequence[float] | torch.Tensor | None = None, directions: int = 0) -> int:
+    """Bytes a :func:`simulate` of ``batch`` designs holds at its peak, estimated before it runs
+    (:func:`tsopt.integrate.ode.solve_bytes`): its saved points (``t_eval``; default two, or a
+    non-differentiable criterion's grid), state and integral columns, ``directions`` forward
+    tangent directions, and parameter values."""
+    nf = 0 if criterion is None or isinstance(criterion, NonSmoothCriterion) else int(criterion.n_integrands)
+    if t_eval is not None:
+        points = len(t_eval)
+    else:
+        points = int(criterion.grid) if isinstance(criterion, NonSmoothCriterion) else 2
+    columns = (1 + directions) * (system.n_state + nf)
+    n_values = len(design_parameters(system)) + len(system.constant_names())
+    return solve_bytes(batch, columns, points, n_values, directions)
+
+
+def _check_batch_memory(system, criterion, params, batch: int, t_eval, method: AbstractGradientMethod) -> None:
+    directions = 0
+    if isinstance(method, ForwardSensitivity):
+        directions = len(method.wrt) or sum(bool(v.requires_grad) for v in system.values(params).values())
+    nbytes = solve_memory(system, criterion, batch, t_eval=t_eval, directions=directions)
+    points = len(t_eval) if t_eval is not None else 2
+    check_memory(f"simulate: a batch of {batch} designs (params)", nbytes,
+                 f"{(1 + directions) * (system.n_state + criterion.n_integrands)} state columns incl. tangents x "
+                 f"{points} saved points x 8 bytes, twice, per design", "simulate fewer designs at a time, or fewer "
+                 "t_eval points")
 
 
 def _simulate_nonsmooth(system, criterion, params, t_eval, solver, sensitivity) -> Trajectory:

@@ -19,6 +19,9 @@ TORCHDIFFEQ_METHODS = (
 COMPILED_METHODS = ("dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun")
 #: how the compiled DOP853 evaluates forward-sensitivity tangents (``Solver.tangents``)
 TANGENTS = ("symbolic", "complex")
+#: ``Solver.rtol`` must be below this: at 0.1 an adaptive method's steps keep no correct digit and
+#: psi "converges" to whatever the first steps give (``solver.rtol=1e300`` did)
+MAX_RTOL = 0.1
 
 
 @dataclass(frozen=True)
@@ -35,7 +38,7 @@ class Solver:
             backprop, adjoint, GPU).
         method: a method of that backend (``NUMBA_METHODS`` / ``SCIPY_METHODS`` /
             ``TORCHDIFFEQ_METHODS``; ``"auto"`` takes DOP853, or a scipy method).
-        rtol, atol: relative and absolute tolerances (> 0).
+        rtol, atol: relative and absolute tolerances (> 0; ``rtol`` < :data:`MAX_RTOL`).
         adjoint_grid: output points of the forward pass for ``sensitivity="adjoint"`` (>= 2).
         max_steps: step budget of one solve (per batch member with numba): a solve that
             needs more fails with that reason instead of running on (the shipped experiments
@@ -71,6 +74,8 @@ class Solver:
         split_directions: with ``control_tangents=False``, solve the tangent directions of a
             batch smaller than the thread count in groups, one thread each (bit for bit the
             same values and tangents); False: one solve per member on one thread.
+        key: how refusals name these settings (``"solver"``, the config group; the run's tight
+            re-evaluation is ``"tight"``); not a setting (solvers that differ only in it are equal).
     """
 
     backend: str = "auto"
@@ -86,44 +91,48 @@ class Solver:
     tangents: str = "symbolic"
     split_directions: bool = True
     threads: int | None = None
+    key: str = field(default="solver", compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
-            raise ValueError(f"solver.backend='{self.backend}' is unknown; allowed: {list(BACKENDS)}")
+            raise ValueError(f"{self.key}.backend='{self.backend}' is unknown; allowed: {list(BACKENDS)}")
         allowed = {"auto": SCIPY_METHODS, "numba": NUMBA_METHODS, "scipy": SCIPY_METHODS}.get(
             self.backend, TORCHDIFFEQ_METHODS
         )
         if self.method not in allowed:
             raise ValueError(
-                f"solver.method='{self.method}' is not a {self.backend} method; allowed: {list(allowed)}"
+                f"{self.key}.method='{self.method}' is not a {self.backend} method; allowed: {list(allowed)}"
             )
         for key in ("rtol", "atol"):
             v = getattr(self, key)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"solver.{key}={v} must be a finite number > 0")
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{self.key}.{key}={v} must be a finite number > 0")
+        if self.rtol >= MAX_RTOL:
+            raise ValueError(f"{self.key}.rtol={self.rtol} must be < {MAX_RTOL}: a relative error of {self.rtol:g} per "
+                             f"step leaves no correct digit (typical: 1e-6 to 1e-12)")
         if not (isinstance(self.max_steps, int) and not isinstance(self.max_steps, bool) and self.max_steps >= 1):
-            raise ValueError(f"solver.max_steps={self.max_steps!r} must be an integer >= 1")
+            raise ValueError(f"{self.key}.max_steps={self.max_steps!r} must be an integer >= 1")
         if self.max_wall_s is not None and not (
             isinstance(self.max_wall_s, (int, float)) and not isinstance(self.max_wall_s, bool)
             and math.isfinite(self.max_wall_s) and self.max_wall_s > 0
         ):
-            raise ValueError(f"solver.max_wall_s={self.max_wall_s!r} must be a number of seconds > 0, or null")
+            raise ValueError(f"{self.key}.max_wall_s={self.max_wall_s!r} must be a number of seconds > 0, or null")
         if not isinstance(self.control_tangents, bool):
-            raise ValueError(f"solver.control_tangents={self.control_tangents!r} must be true or false")
+            raise ValueError(f"{self.key}.control_tangents={self.control_tangents!r} must be true or false")
         if self.tangents not in TANGENTS:
-            raise ValueError(f"solver.tangents={self.tangents!r} is unknown; allowed: {list(TANGENTS)}")
+            raise ValueError(f"{self.key}.tangents={self.tangents!r} is unknown; allowed: {list(TANGENTS)}")
         if not isinstance(self.split_directions, bool):
-            raise ValueError(f"solver.split_directions={self.split_directions!r} must be true or false")
+            raise ValueError(f"{self.key}.split_directions={self.split_directions!r} must be true or false")
         if self.threads is not None and not (isinstance(self.threads, int) and not isinstance(self.threads, bool)
                                              and self.threads >= 1):
-            raise ValueError(f"solver.threads={self.threads!r} must be an integer >= 1, or null (numba's thread count)")
+            raise ValueError(f"{self.key}.threads={self.threads!r} must be an integer >= 1, or null (numba's thread count)")
         if not isinstance(self.compile, bool):
-            raise ValueError(f"solver.compile={self.compile!r} must be true or false")
+            raise ValueError(f"{self.key}.compile={self.compile!r} must be true or false")
         if self.compile and (self.backend != "torchdiffeq" or self.method not in COMPILED_METHODS or self.options):
             raise ValueError(
-                f"solver.compile=true needs solver.backend='torchdiffeq' with an adaptive Runge-Kutta method "
+                f"{self.key}.compile=true needs {self.key}.backend='torchdiffeq' with an adaptive Runge-Kutta method "
                 f"{list(COMPILED_METHODS)} and no torchdiffeq options; got backend='{self.backend}', "
                 f"method='{self.method}', options={dict(self.options)}"
             )
         if int(self.adjoint_grid) < 2:
-            raise ValueError(f"solver.adjoint_grid={self.adjoint_grid} must be >= 2")
+            raise ValueError(f"{self.key}.adjoint_grid={self.adjoint_grid} must be >= 2")

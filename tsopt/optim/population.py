@@ -23,6 +23,7 @@ import cma
 import numpy as np
 from scipy.optimize import differential_evolution, dual_annealing
 
+from tsopt.integrate.ode import check_memory
 from tsopt.optim.base import AbstractOptimizer, BudgetSpent, bounds_only, finite, positive_int
 from tsopt.optim.constraints import VIOLATION_TOL
 from tsopt.optim.problem import DesignProblem, evaluate_many
@@ -32,6 +33,27 @@ log = logging.getLogger("tsopt")
 
 
 # -- CMA-ES ----------------------------------------------------------------------------------------
+
+def _pycma_bytes(popsize: int, dim: int) -> int:
+    """What pycma holds for a population of ``popsize`` members of ``dim`` variables over one
+    ask / tell (its weights, the sampled lists and arrays, the sorted fitness). Measured (peak RSS
+    growth, cma 4.6.0, popsize 2 x 10^5): 84 B per member for the strategy itself, 967 B over one
+    ask / tell at dim 2, 1486 B at dim 10."""
+    return popsize * (840 + 65 * dim)
+
+
+def check_generation_memory(key: str, value: int, members: int, problem: DesignProblem, population_bytes: int) -> None:
+    """Refuse a population whose generation (the optimizer's own arrays, ``population_bytes``, and
+    the batched solve of its ``members`` designs) needs more memory than is available, before the
+    optimizer allocates any of it; the message names ``key=value`` (the setting as a config spells
+    it). Calibrated on ``tsopt system=tmd concept=structural optimizer=cmaes optimizer.popsize=200000
+    optimizer.maxiter=1``: peak RSS 675 MiB against 471 MiB at popsize 6, i.e. 1.07 kB per member;
+    the estimate is 1.4 kB (pycma's and the solve's peaks do not coincide: an upper bound)."""
+    solve = problem.batch_memory(members)
+    check_memory(f"{key}={value}: one generation of {members} designs", population_bytes + solve,
+                 f"{population_bytes / 2**30:.3g} GiB in the optimizer, {solve / 2**30:.3g} GiB for their batched solve",
+                 f"give a smaller {key}")
+
 
 @contextlib.contextmanager
 def _no_pycma_files():
@@ -56,7 +78,9 @@ class CMAES(AbstractOptimizer):
 
     Args:
         sigma0: initial step size in scaled units (pycma advises ~1/4 of the box).
-        popsize: population size (``None``: pycma's default ``4 + 3 ln h``).
+        popsize: population size, >= 2 (pycma recombines the best half; ``None``: pycma's
+            default ``4 + 3 ln h``). A population whose generation does not fit in the available
+            memory is refused when the run begins, before pycma allocates it.
         maxiter: generations. tolfun, tolx: pycma's stop tolerances.
         seed: random seed (>= 1); the same seed gives the same run.
         max_simulations: stop after this many simulations (``None``: no limit).
@@ -75,6 +99,9 @@ class CMAES(AbstractOptimizer):
             raise ValueError(f"cmaes.sigma0={sigma0} must be in (0, 1] (scaled units)")
         self.sigma0 = float(sigma0)
         self.popsize = None if popsize is None else positive_int("cmaes", "popsize", popsize)
+        if self.popsize is not None and self.popsize < 2:
+            raise ValueError(f"cmaes.popsize={popsize} must be an integer >= 2 (pycma recombines at least 2 members), "
+                             "or null for pycma's default")
         self.maxiter = positive_int("cmaes", "maxiter", maxiter)
         self.tolfun, self.tolx = float(tolfun), float(tolx)
         self.seed = positive_int("cmaes", "seed", seed)
@@ -99,6 +126,9 @@ class CMAESRun:
 
     def __init__(self, opt: CMAES, problem: DesignProblem, x0=None) -> None:
         self.opt, self.problem = opt, problem
+        if opt.popsize is not None:  # pycma's default 4 + 3 ln h is small
+            check_generation_memory("cmaes.popsize", opt.popsize, opt.popsize, problem,
+                                    _pycma_bytes(opt.popsize, problem.dim))
         self.x0 = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
         # pycma draws from opts["randn"]; by default numpy's global generator, which runs in
         # lockstep would share. Each run owns a RandomState seeded with its seed instead: runs
@@ -347,7 +377,8 @@ class DifferentialEvolution(AbstractOptimizer):
 
     Args:
         maxiter: generations. popsize: population multiplier (scipy: popsize x dimensions
-            designs). tol: scipy's relative convergence tolerance. polish: finish with scipy's
+            designs; refused before scipy allocates it where a generation does not fit in the
+            available memory). tol: scipy's relative convergence tolerance. polish: finish with scipy's
             L-BFGS-B on finite differences (off by default: use optimizer=lbfgsb for exact
             gradients). seed, max_simulations: as for CMA-ES.
     """
@@ -363,6 +394,9 @@ class DifferentialEvolution(AbstractOptimizer):
         self.tol, self.polish = float(tol), bool(polish)
 
     def minimize(self, problem, x0=None, checkpoint=None, resume=None):
+        members = self.popsize * problem.dim
+        # scipy holds the population, its trials and their energies: a few (members, h) float64 arrays
+        check_generation_memory("de.popsize", self.popsize, members, problem, 4 * 8 * members * (problem.dim + 1))
         return minimize_global(self, GlobalSearch(self.seed, self.max_simulations, self._search), problem, x0, resume)
 
     def _search(self, problem, f, x0, callback) -> str:

@@ -12,6 +12,7 @@ import torch
 from tsopt.criteria import AbstractCriterion
 from tsopt.dynamics.base import AbstractSystem
 from tsopt.integrate import SolvePath, Solver, simulate
+from tsopt.integrate.simulation import solve_memory
 from tsopt.optim.constraints import ConstraintSet, as_constraints
 from tsopt.optim.gradients import Evaluation, check_sensitivity, full_params, value_and_grad
 from tsopt.optim.hessian import hessian_vector_product
@@ -105,6 +106,12 @@ class DesignProblem:
     @property
     def dim(self) -> int:
         return self.space.dim
+
+    def batch_memory(self, batch: int) -> int:
+        """Bytes one :meth:`evaluate` of ``batch`` designs holds at its peak (the estimate of
+        :func:`tsopt.integrate.simulation.solve_memory`): what a population optimizer checks
+        against the available memory before it allocates a population."""
+        return solve_memory(self.system, self.criterion, batch)
 
     def _account(self, failed: np.ndarray, reasons: Sequence[str], n_sim: int, path: SolvePath | None = None) -> None:
         if path is not None:

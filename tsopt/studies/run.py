@@ -66,8 +66,7 @@ def _output_dir(output_dir) -> Path:
 def build(cfg: DictConfig) -> tuple[AbstractSystem, AbstractCriterion, Solver, Solver]:
     """System, criterion, optimization solver and tight re-evaluation solver of a config."""
     device = str(cfg.device)
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"device={device} but torch sees no CUDA device; use device=cpu")
+    _check_cuda(device)
     solver: Solver = instantiate(cfg.solver)
     check_sensitivity(cfg.sensitivity.method, solver)
     system: AbstractSystem = instantiate(cfg.system.model).to(device)
@@ -75,8 +74,13 @@ def build(cfg: DictConfig) -> tuple[AbstractSystem, AbstractCriterion, Solver, S
     if cfg.system.get("final_condition") is not None:  # eq. (3): psi at the event, not at t_end
         criterion = UntilEvent(criterion, instantiate(cfg.system.final_condition))
         criterion.bind(system)  # a misspelled state fails here, before any run starts
-    tight = Solver(backend="auto", method="DOP853", rtol=float(cfg.tight.rtol), atol=float(cfg.tight.atol))
+    tight = Solver(backend="auto", method="DOP853", rtol=float(cfg.tight.rtol), atol=float(cfg.tight.atol), key="tight")
     return system, criterion, solver, tight
+
+
+def _check_cuda(device: str) -> None:
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device={device} but torch sees no CUDA device; use device=cpu")
 
 
 def _problem(system, criterion, solver, cfg, name: str, groups: Sequence[str]) -> DesignProblem:
@@ -242,9 +246,13 @@ def _check_run_settings(cfg: DictConfig) -> None:
     """Top-level settings that torch or the runner would otherwise refuse without naming the key."""
     _integer_at_least_one("threads", cfg.threads)
     _integer_at_least_one("checkpoint_every", cfg.checkpoint_every)
+    points = cfg.get("plot_points")
+    if points is not None and (isinstance(points, bool) or not isinstance(points, int) or points < 2):
+        raise ValueError(f"plot_points={points} must be an integer >= 2 (the output points of the figures' trajectories)")
     device = str(cfg.device)
     if not (device == "cpu" or device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit())):
         raise ValueError(f"device='{device}' is unknown; allowed: cpu, cuda, cuda:<index>")
+    _check_cuda(device)  # an analysis never reaches build(): checked here, before any work
     if cfg.benchmark is not None:
         for key in ("concepts", "optimizers"):
             names = list(cfg.benchmark[key])

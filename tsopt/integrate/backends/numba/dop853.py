@@ -202,5 +202,5 @@ class NumbaDOP853(AbstractBackend):
         reasons = [kernels.REASONS.get(int(st), "").format(max_steps=solver.max_steps, max_wall_s=solver.max_wall_s)
                    for st in status]
         sol = torch.from_numpy(np.ascontiguousarray(out.transpose(1, 0, 2))).to(task.s0.device)
-        path = SolvePath("numba", "dop853", "DOP853", "", tangents, solver.rtol, solver.atol, note)
+        path = SolvePath("numba", "dop853", "DOP853", "", tangents, solver.rtol, solver.atol, note, self.threads)
         return Outcome(sol, reasons, path, {"steps": int(steps.sum()), "nfev": int(nfev.sum())})
