@@ -140,13 +140,18 @@ def test_the_readme_table_is_what_the_analysis_of_the_stored_sweep_gives():
 
 
 def test_slsqp_stopping_at_its_start_under_a_huge_gradient_says_so():
-    """From the optimizer study's seed-1 global start (psi 2746, gradient ~4e5 in scaled units)
-    scipy's SLSQP reports success after one evaluation; the record's stop reason must not."""
+    """SLSQP gives up at its start under a very large gradient and reports a success or an
+    "incompatible" subproblem after one evaluation; the record's stop reason must say it did not
+    move. Whether the study's seed-1 global start (psi 2746, gradient ~4e5 in scaled units) stalls
+    depends on scipy and the BLAS: the stored study (scipy 1.17.1) stalled there, and so does scipy
+    1.15.3 on an AMD EPYC, where 1.17.1 moves (17 simulations with OPENBLAS_NUM_THREADS=1, 74 with 2). The same start with psi scaled
+    by 1e6 (gradient ~4e11) stalls on both versions and both thread counts."""
     model = tsopt.ElasticPendulum()
     space = DesignSpace.for_concept(model, "global")
-    problem = tsopt.DesignProblem(model, tsopt.SquaredStateIntegral("theta"), space)
-    stalled = tsopt.SLSQP().minimize(problem, space.random_start(1))
+    huge = tsopt.DesignProblem(model, tsopt.SquaredStateIntegral("theta", weight=1e6), space)
+    stalled = tsopt.SLSQP(maxiter=20).minimize(huge, space.random_start(1))
     assert stalled.n_simulations == 1 and np.allclose(stalled.x, space.random_start(1))
     assert "did not move from its start" in stalled.stop_reason and "not a minimum" in stalled.stop_reason
+    problem = tsopt.DesignProblem(model, tsopt.SquaredStateIntegral("theta"), space)
     moved = tsopt.SLSQP(maxiter=3).minimize(problem, space.random_start(2))
     assert moved.n_simulations > 1 and "did not move" not in moved.stop_reason
