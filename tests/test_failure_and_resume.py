@@ -1,6 +1,6 @@
 """A failed design is a result to the end, and a resume is honest about what it resumes.
 
-- runs whose designs fail (a final condition that never fires, a step budget no design meets)
+- runs whose designs fail (a final condition that never fires or holds only at t = 0, a step budget no design meets)
   still end with results.json: the failed values are null with their reasons beside them, the
   stop reason says that every evaluation failed, and the command's exit status is 3;
 - finite differences count every failed solve, the perturbed copies too;
@@ -13,12 +13,14 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+import torch
 from hydra_config import compose_config, strip_times
 from killing import kill_when
 
@@ -57,6 +59,36 @@ def test_a_condition_that_never_fires_ends_with_results_and_exit_status_3(tmp_pa
     assert ref["psi"] is None and "final condition not reached" in ref["failure_reason"]
     table = (out / "results.md").read_text()
     assert "failed" in table and "every evaluation failed" in table
+
+
+def test_a_condition_that_holds_at_t0_is_not_its_root():
+    # theta_dot(0) = 0 and theta(0) = theta0 exactly: a zero of H at the start is not a root, so
+    # theta_dot ends at its next zero (the first turning point of theta) and the threshold at theta0,
+    # which the damped swing never reaches again, fails with its reason instead of ending at t = 0
+    model = tsopt.ElasticPendulum(t_end=4.0)
+    criterion = tsopt.SquaredStateIntegral("theta")
+    turn = tsopt.ZeroCrossing("theta_dot")
+    turn.bind(model)
+    tr = tsopt.simulate(model, criterion, final_condition=turn)
+    assert not tr.failed.any() and 1.0 < float(tr.t_end) < 2.0  # about half a swing (period ~3 s)
+    assert abs(float(tr.x_end[0, model.state_index("theta_dot")])) < 1e-8
+    assert 0 < float(tr.psi) < float(tsopt.simulate(model, criterion).psi)
+    start = tsopt.StateThreshold("theta", math.radians(model.theta0_deg))
+    start.bind(model)
+    tr = tsopt.simulate(model, criterion, final_condition=start)
+    assert tr.failed.all() and torch.isnan(tr.psi).all()
+    assert tr.reasons[0].startswith("final condition not reached: no 1st crossing of theta = 0.523599")
+
+
+def test_a_run_whose_condition_holds_at_t0_ends_with_results(tmp_path):
+    # old code: a condition that fires at t = 0 gave NaN psi and lost results.json like NEVER
+    record = run(compose_config(["system=pendulum", "concept=controller", "optimizer=lbfgsb", "optimizer.maxiter=1",
+                                 "system.final_condition={_target_: tsopt.StateThreshold, state: theta, "
+                                 "value: 0.5235987755982988}", *TINY]), output_dir=tmp_path)
+    r = record["runs"][0]
+    assert (tmp_path / "results.json").exists() and r["psi"] is None and r["every_evaluation_failed"]
+    assert "no 1st crossing of theta = 0.523599" in r["stop_reason"]
+    assert record["paper_table4"][0]["psi"] is None
 
 
 @pytest.mark.parametrize("optimizer", ["lbfgsb", "cmaes"])

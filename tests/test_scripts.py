@@ -102,10 +102,12 @@ def test_pendulum_speed_tiny(capsys):
     assert adjoint and float(adjoint[1]) < 1e-7
 
 def test_new_constant_tiny(tmp_path):
-    """The benchmark's processes share the suite's kernel cache: a new mass ratio adds no kernel."""
-    from tsopt.integrate.backends.numba import kernels
+    """A new mass ratio adds no kernel to the cache the same command filled.
+
+    The cache is the test's own: in the suite's shared one a parallel worker's kernels would count
+    as added by the new value (it happened in a full run of the suite under xdist)."""
     rec = load("experiments/benchmarks/new_constant.py").main(
-        ["--repeats", "1", "--maxiter", "1", "--cache", str(kernels.cache_dir()), "--json", str(tmp_path / "r.json")])
+        ["--repeats", "1", "--maxiter", "1", "--cache", str(tmp_path / "kernels"), "--json", str(tmp_path / "r.json")])
     assert rec["kernels_added_by_new_values"] == 0 and rec["new_value_s"] > 0, rec
     assert json.loads((tmp_path / "r.json").read_text())["command"].endswith("optimizer.maxiter=1")
 
