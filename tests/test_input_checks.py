@@ -16,7 +16,6 @@ from pathlib import Path
 import pytest
 import torch
 
-import tsopt
 from tsopt.criteria import SquaredStateIntegral
 from tsopt.integrate import Solver, simulate
 from tsopt.optim import DesignProblem

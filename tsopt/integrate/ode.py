@@ -141,8 +141,8 @@ def solve_bytes(batch: int, columns: int, points: int, n_values: int, directions
     2.13, numba 0.68; 5 columns, 6 parameter values): values at 2 points 328 B per member (estimate
     424), at 20 points 1.77 kB (1.86), at 200 points 16.2 B per member, column and point (estimate 16
     plus the per-member term); forward sensitivities of 2 directions at 2 points 1.16 kB per member
-    (estimate 1.27), at 200 points 16.3 B per member, column and point. Autograd (backprop, adjoint) keeps more than this; the estimate is a lower
-    bound there.
+    (estimate 1.27), at 200 points 16.3 B per member, column and point. Autograd (backprop,
+    adjoint) keeps more than this; the estimate is a lower bound there.
     """
     per_member = 16 * columns * points + 24 * (1 + directions) * (columns // (1 + directions) + n_values)
     return int(batch) * per_member
