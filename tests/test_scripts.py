@@ -265,3 +265,12 @@ def test_tss_psi_terms_tiny(tmp_path):
     # three separate solves (the integrand is in the error norm, so each takes its own steps)
     assert kinetic + elastic == pytest.approx(psi, rel=1e-6)
     assert psi == pytest.approx(record["runs"][0]["psi_tight"], rel=1e-6)
+
+
+def test_solve_overhead_tiny(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(ROOT)  # the script reads tss_engine.py's model from the checkout it runs in
+    rec = load("experiments/benchmarks/solve_overhead.py").main(["--calls", "3", "--ns", "3", "--json", str(tmp_path / "r.json")])
+    out = capsys.readouterr().out
+    assert re.search(r": pendulum one forward \d+\.\d{3} ms; tether n=3 \d+\.\d{4} s \(nfev \d+\)$", out.strip()), out
+    assert rec["pendulum_ms"] > 0 and rec["tether"][0]["nfev"] > 100
+    assert json.loads((tmp_path / "r.json").read_text())["tether"][0]["n"] == 3

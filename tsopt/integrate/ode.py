@@ -126,6 +126,9 @@ class SolvePath:
 #: the share of the available memory (``MemAvailable``) a batch may plan to use: the estimate is
 #: rough (:func:`solve_bytes`), and the rest of the process and the machine need some too
 MEMORY_SHARE = 0.8
+#: estimates below this many bytes are not checked: reading ``/proc/meminfo`` costs ~0.05 ms, a
+#: sixth of a pendulum solve's Python setup, and a process that cannot find 64 MiB fails anyway
+MEMORY_FLOOR = 64 * 2**20
 
 
 def solve_bytes(batch: int, columns: int, points: int, n_values: int, directions: int = 0) -> int:
@@ -164,7 +167,9 @@ def check_memory(subject: str, nbytes: float, detail: str, fix: str) -> None:
     """Refuse, before allocating any of it, work that needs more than :data:`MEMORY_SHARE` of the
     available memory: one line naming ``subject`` (the setting and its value), the estimate and what
     it is made of (``detail``), what is allowed, and ``fix``. No check where the available memory is
-    unknown."""
+    unknown, or where ``nbytes`` is below :data:`MEMORY_FLOOR`."""
+    if nbytes < MEMORY_FLOOR:
+        return
     available = available_memory()
     if available is None or nbytes <= MEMORY_SHARE * available:
         return
