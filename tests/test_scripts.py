@@ -269,8 +269,12 @@ def test_tss_psi_terms_tiny(tmp_path):
 
 def test_solve_overhead_tiny(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(ROOT)  # the script reads tss_engine.py's model from the checkout it runs in
-    rec = load("experiments/benchmarks/solve_overhead.py").main(["--calls", "3", "--ns", "3", "--json", str(tmp_path / "r.json")])
+    rec = load("experiments/benchmarks/solve_overhead.py").main(["--calls", "3", "--split", "--ns", "3", "--json",
+                                                                    str(tmp_path / "r.json")])
     out = capsys.readouterr().out
-    assert re.search(r": pendulum one forward \d+\.\d{3} ms; tether n=3 \d+\.\d{4} s \(nfev \d+\)$", out.strip()), out
-    assert rec["pendulum_ms"] > 0 and rec["tether"][0]["nfev"] > 100
+    assert re.search(r": pendulum one forward \d+\.\d{3} ms \(kernel call \d+\.\d{3} ms, the rest -?\d+\.\d{3} ms\); "
+                     r"tether n=3 \d+\.\d{4} s \(nfev \d+\)$", out.strip()), out
+    assert 0 < rec["kernel_ms"] and rec["pendulum_ms"] > 0 and rec["tether"][0]["nfev"] > 100
+    from tsopt.integrate.backends.numba import dop853
+    assert dop853.solve_batch.__name__ == "solve_batch"  # the timing wrapper is gone again
     assert json.loads((tmp_path / "r.json").read_text())["tether"][0]["n"] == 3
