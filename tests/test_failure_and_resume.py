@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 
@@ -217,3 +218,26 @@ def test_deterministic_optimizers_resume_bit_for_bit_from_any_checkpoint(name):
         assert res.x == whole.x and res.psi == whole.psi and res.n_simulations == whole.n_simulations
         assert res.n_hessp == whole.n_hessp and res.stop_reason == whole.stop_reason
         assert [h["psi_best"] for h in res.history] == [h["psi_best"] for h in whole.history]
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the swallowed exception, on purpose
+def test_a_signal_whose_exception_a_finalizer_swallowed_still_ends_the_run(tmp_path):
+    # a SIGINT/SIGTERM that lands while a finalizer runs: CPython prints the handler's exception as
+    # "Exception ignored in ..." and goes on; before, the run then finished with exit status 0
+    # (the likely cause of a failure of test_signal_writes_failed_json_and_a_resume_hint[SIGINT] seen once)
+    from tsopt.studies.termination import Terminated, raise_terminated, reset
+
+    class Finalizer:
+        def __del__(self):
+            raise_terminated(signal.SIGTERM, str(tmp_path))
+
+    Finalizer()  # collected at once: the handler's exception is swallowed, as in a real finalizer
+    try:
+        with pytest.raises(Terminated):
+            run(compose_config(["system=tmd", "concept=structural", "optimizer=lbfgsb", "optimizer.maxiter=3",
+                                "progress=false", "figures=false"]), output_dir=tmp_path)
+        failed = json.loads((tmp_path / "failed.json").read_text())
+        assert failed["error"].startswith("Terminated: terminated by signal 15 (SIGTERM)")
+        assert not (tmp_path / "results.json").exists()
+    finally:
+        reset()

@@ -23,7 +23,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from tsopt.config import register_configs
-from tsopt.studies.termination import Terminated, pending, raise_terminated
+from tsopt.studies.termination import Terminated, check, pending, raise_terminated, reset
 
 register_configs()
 
@@ -206,9 +206,11 @@ def _main(cfg: DictConfig) -> None:
     def terminate(signum, frame):
         raise_terminated(signum, output_dir)
 
+    reset()
     previous = {sig: signal.signal(sig, terminate) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         record = run(cfg)
+        check()  # a signal whose exception a finalizer swallowed after the last iteration
     except Terminated as err:
         print(f"tsopt: {err}", file=sys.stderr)
         sys.exit(128 + err.signum)

@@ -39,6 +39,7 @@ from tsopt.studies.rundir import (
     save_checkpoint,
     stored_config,
 )
+from tsopt.studies.termination import check as check_terminated
 from tsopt.studies.termination import pending
 from tsopt.studies.tracking.records import (
     TEMPORARY,
@@ -406,7 +407,7 @@ def _optimize(cfg: DictConfig, out: Path, data: dict, resume: bool) -> dict:
     status = "FAILED"
     try:
         results, problems = _run_all(cfg, system, criterion, solver, jobs, lockstep,
-                                     [history, tracker.log_iteration], ckpt, tracker)
+                                     [check_terminated, history, tracker.log_iteration], ckpt, tracker)
         record = _finish(cfg, out, system, criterion, solver, tight, results, problems)
         for r in record["runs"]:  # the tight re-evaluation comes after the runs have ended
             tracker.update_run(r["concept"], r["optimizer"], {k: r[k] for k in ("psi_tight", "psi_initial_tight")})

@@ -3,7 +3,10 @@
 The signal handler raises :class:`Terminated` where the run is, and also records it here:
 when the signal lands inside a callback from compiled code (numba unpickling its constants, an
 ``objmode`` block) the exception reaches Python as a ``SystemError`` instead, and whoever
-catches that asks :func:`pending` whether the run was in fact terminated.
+catches that asks :func:`pending` whether the run was in fact terminated. When the signal lands
+while a finalizer runs (a ``__del__``, a weakref callback, a generator's close), CPython prints
+the handler's exception as "Exception ignored" and the run goes on: :func:`check`, called at
+every iteration of every run and by the CLI after the run, raises it again.
 """
 
 from __future__ import annotations
@@ -34,3 +37,15 @@ def raise_terminated(signum: int, output_dir: str) -> None:
 def pending() -> Terminated | None:
     """The termination this process received, if any."""
     return _PENDING[-1] if _PENDING else None
+
+
+def check(*_) -> None:
+    """Raise the termination this process received if it has not ended the run (its exception was
+    lost in a finalizer); the signature takes and ignores an iteration callback's arguments."""
+    if _PENDING:
+        raise _PENDING[-1]
+
+
+def reset() -> None:
+    """Forget the terminations of earlier runs in this process (the CLI starts each run with it)."""
+    _PENDING.clear()
