@@ -18,7 +18,7 @@ import torch
 from tsopt.criteria import AbstractCriterion, AbstractFinalCondition, NonSmoothCriterion, UntilEvent
 from tsopt.dynamics.base import AbstractSystem
 from tsopt.integrate.events import solve_until
-from tsopt.integrate.ode import MEMORY_FLOOR, check_memory, solve_bytes
+from tsopt.integrate.ode import check_memory, solve_bytes
 from tsopt.integrate.sensitivities import AbstractGradientMethod, ForwardSensitivity, get_gradient_method
 from tsopt.integrate.solver import Solver
 from tsopt.integrate.trajectory import Trajectory, solve
@@ -149,8 +149,6 @@ def _check_batch_memory(system, criterion, params, batch: int, t_eval, method: A
     if isinstance(method, ForwardSensitivity):
         directions = len(method.wrt) or sum(bool(v.requires_grad) for v in system.values(params).values())
     nbytes = solve_memory(system, criterion, batch, t_eval=t_eval, directions=directions)
-    if nbytes < MEMORY_FLOOR:  # the common case: no message to build, no /proc/meminfo to read
-        return
     points = len(t_eval) if t_eval is not None else 2
     check_memory(f"simulate: a batch of {batch} designs (params)", nbytes,
                  f"{(1 + directions) * (system.n_state + criterion.n_integrands)} state columns incl. tangents x "
