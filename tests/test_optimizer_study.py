@@ -143,9 +143,10 @@ def test_slsqp_stopping_at_its_start_under_a_huge_gradient_says_so():
     """SLSQP gives up at its start under a very large gradient and reports a success or an
     "incompatible" subproblem after one evaluation; the record's stop reason must say it did not
     move. Whether the study's seed-1 global start (psi 2746, gradient ~4e5 in scaled units) stalls
-    depends on scipy and the BLAS: the stored study (scipy 1.17.1) stalled there, and so does scipy
-    1.15.3 on an AMD EPYC, where 1.17.1 moves (17 simulations with OPENBLAS_NUM_THREADS=1, 74 with 2). The same start with psi scaled
-    by 1e6 (gradient ~4e11) stalls on both versions and both thread counts."""
+    depends on scipy and the BLAS: the stored study (scipy 1.17.1) stalled there, and so did the
+    whole sweep rerun with 1.17.1 on an AMD EPYC and scipy 1.15.3 there, while single runs with
+    1.17.1 on that machine moved (17 simulations with OPENBLAS_NUM_THREADS=1, 74 with 2). The same
+    start with psi scaled by 1e6 (gradient ~4e11) stalls on both versions and both thread counts."""
     model = tsopt.ElasticPendulum()
     space = DesignSpace.for_concept(model, "global")
     huge = tsopt.DesignProblem(model, tsopt.SquaredStateIntegral("theta", weight=1e6), space)
