@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import shlex
@@ -134,6 +135,26 @@ def test_constants_are_run_time_inputs_and_attributes_compile(my_system):
     assert batch.psi[0].item() == base.psi.item()  # the member with the model's own alpha: bit for bit
     tsopt.simulate(my_system.DuffingOscillator(t_end=5.0), my_system.VibrationAndEffort(weight=0.2))
     assert len(set(kernels.loaded()) - before) == 1
+
+
+def test_a_division_by_zero_in_the_compiled_model_fails_that_member_not_the_batch(my_system):
+    """``m = 0`` divides by zero in the Duffing's acceleration: on the compiled path that member
+    fails as non-finite with its reason (numpy's error model), the others run; before, numba's
+    Python error model raised ZeroDivisionError out of the whole batch."""
+    system = my_system.DuffingOscillator(t_end=5.0)
+    criterion = my_system.VibrationAndEffort(weight=0.1)  # the kernel of the tests above: nothing new compiles
+    tr = tsopt.simulate(system, criterion, {"m": torch.tensor([1.0, 0.0, 0.8], dtype=torch.float64)})
+    assert tr.path.backend == "numba"
+    assert tr.failed.tolist() == [False, True, False]
+    assert "non-finite" in tr.reasons[1] and tr.reasons[0] == tr.reasons[2] == ""
+    assert math.isnan(tr.psi[1].item())
+    assert tr.psi[0].item() == tsopt.simulate(system, criterion).psi.item()  # the healthy members as solo
+    m = {"m": torch.tensor([1.0, 0.0, 0.8], dtype=torch.float64)}
+    scipy = tsopt.simulate(system, criterion, m, solver=tsopt.Solver(backend="scipy", rtol=1e-6, atol=1e-8))
+    assert scipy.failed.tolist() == [False, True, False], scipy.reasons  # members solved alone there too
+    # torchdiffeq integrates the batch as one system: its steps fail for every member, each with the reason
+    torch_path = tsopt.simulate(system, criterion, m, solver=tsopt.Solver(backend="torchdiffeq", method="dopri5"))
+    assert torch_path.failed.all() and all("torchdiffeq dopri5 failed" in r for r in torch_path.reasons)
 
 
 def test_a_model_that_breaks_a_rule_runs_on_scipy_and_says_why(my_system):

@@ -278,3 +278,17 @@ def test_solve_overhead_tiny(tmp_path, monkeypatch, capsys):
     from tsopt.integrate.backends.numba import dop853
     assert dop853.solve_batch.__name__ == "solve_batch"  # the timing wrapper is gone again
     assert json.loads((tmp_path / "r.json").read_text())["tether"][0]["n"] == 3
+
+
+@pytest.mark.slow  # compiles the Python error model's pendulum kernel (~10-15 s once per machine)
+def test_error_model_tiny(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(ROOT)
+    script = load("experiments/benchmarks/error_model.py")
+    rows = script.main(["--models", "pendulum", "--calls", "2", "--json", str(tmp_path / "r.json")])
+    out = capsys.readouterr().out
+    assert re.fullmatch(r"pendulum: numpy's error model \d+\.\d{3} ms, Python's \d+\.\d{3} ms, ratio \d+\.\d{3} "
+                        r"\(nfev \d+, outputs bit for bit equal\)", out.strip()), out
+    assert rows[0]["bit_for_bit"] and rows[0]["nfev"] > 1000 and rows[0]["numpy_ms"] > 0
+    assert json.loads((tmp_path / "r.json").read_text())[0]["model"] == "pendulum"
+    with pytest.raises(SystemExit):
+        script.main(["--models", "pendulumm"])

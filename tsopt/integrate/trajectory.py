@@ -124,9 +124,11 @@ def solve(system, criterion, params, t_eval, solver: Solver, method: AbstractGra
     B = batch_size(values)
     ref = next(iter(values.values())) if values else torch.zeros((), dtype=torch.float64)
     t = output_times(system, t_eval, ref.device)
-    backend = resolve(solver, system, criterion, values, system.prepare(values), method.kind, method.autograd)
+    prepared = system.prepare(values)
+    backend = resolve(solver, system, criterion, values, prepared, method.kind, method.autograd)
     budget = Budget(solver)
     counter = [0]
-    sol = method.solve(Problem(system, criterion, values, B, t, t_eval is not None, solver, budget, counter), backend)
+    sol = method.solve(Problem(system, criterion, values, B, t, t_eval is not None, solver, budget, counter, prepared),
+                       backend)
     log.debug("solve of %d member(s) of %s: %s", B, type(system).__name__, sol.path.describe())
     return finish(system, values, sol, counter[0], budget)

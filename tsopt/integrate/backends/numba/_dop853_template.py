@@ -12,6 +12,11 @@ A line-by-line port of scipy's DOP853 (scipy/integrate/_ivp/rk.py: ``rk_step``,
 ``_estimate_error_norm``, ``_step_impl``, ``_dense_output_impl``, ``Dop853DenseOutput``;
 common.py: ``select_initial_step``) with scipy's coefficient tables (copied, and tested to equal
 scipy's); see :mod:`tsopt.integrate.backends.numba.dop853` for why.
+
+numpy's error model throughout, the model's code included (:mod:`tsopt.integrate.backends.numba.kernels`):
+a division by zero is inf or NaN, and the member fails as non-finite (a reason, not an
+exception out of a batch; the solver's own divisions are guarded); no zero check is compiled
+into the divisions, which makes the pendulum's solve ~10 % faster.
 """
 # ruff: noqa: F821  (ext, valid, f, N, NF are bound by the generated module this text is appended to)
 import math
@@ -35,12 +40,12 @@ _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0
 _ERR_EXP = -1.0 / 8.0  # DOP853's error estimator order is 7
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _rms(v):
     return math.sqrt(np.sum(v * v) / v.size)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def fwd(t, s, pc, out):
     """[x, q, S, S_q]' by the complex step: one complex parameter row of pc per direction."""
     h = pc.shape[0]
@@ -61,14 +66,14 @@ def fwd(t, s, pc, out):
 
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _now():
     with numba.objmode(now="float64"):
         now = time.perf_counter()
     return now
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _stages(first, last, t, y, p, h, K, ytmp):
     """Runge-Kutta stages first..last-1 into K (scipy's rk_step loop; 13..15: dense output)."""
     m = y.shape[0]
@@ -87,7 +92,7 @@ def _stages(first, last, t, y, p, h, K, ytmp):
         f(t + _C[s] * h, ytmp, p, K[s])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ne, ys):
     """One member: writes its outputs at t_eval into ys; returns (status, nfev, steps).
 
@@ -245,7 +250,7 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ne, ys):
 
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def solve_range(Y0, P, PV, t_eval, rtol, atol, max_steps, deadline, ne, lo, hi, out, status, nfev, steps):
     """Members lo..hi-1, each its own solo solve, into ``out``, ``status``, ``nfev``, ``steps``.
 
