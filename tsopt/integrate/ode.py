@@ -181,11 +181,18 @@ def check_memory(subject: str, nbytes: float, detail: str, fix: str) -> None:
 
 
 def batch_size(values: Mapping[str, torch.Tensor]) -> int:
-    """``B`` of parameter values that are each 0-d or ``(B,)``."""
-    shape = torch.broadcast_shapes(*(v.shape for v in values.values())) if values else ()
-    if len(shape) > 1:
-        raise ValueError(f"design parameters must be 0-d or (B,); got batch shape {tuple(shape)}")
-    return shape[0] if shape else 1
+    """``B`` of parameter values that are each 0-d, ``(1,)`` or ``(B,)`` (a loop over the shapes:
+    ``torch.broadcast_shapes`` costs ~30 us a call, a tenth of a short solve's Python)."""
+    B = 1
+    for name, v in values.items():
+        if v.ndim > 1:
+            raise ValueError(f"design parameters must be 0-d or (B,); got {name} of shape {tuple(v.shape)}")
+        if v.ndim == 1 and v.shape[0] != 1:
+            if B != 1 and v.shape[0] != B:
+                raise ValueError(f"design parameters must be 0-d or (B,) with one B; {name} has {v.shape[0]} values, "
+                                 f"another parameter {B}")
+            B = v.shape[0]
+    return B
 
 
 def to_numpy(p: Mapping[str, torch.Tensor]) -> dict[str, np.ndarray]:

@@ -130,5 +130,6 @@ def solve(system, criterion, params, t_eval, solver: Solver, method: AbstractGra
     counter = [0]
     sol = method.solve(Problem(system, criterion, values, B, t, t_eval is not None, solver, budget, counter, prepared),
                        backend)
-    log.debug("solve of %d member(s) of %s: %s", B, type(system).__name__, sol.path.describe())
+    if log.isEnabledFor(logging.DEBUG):  # describe() costs more than the check
+        log.debug("solve of %d member(s) of %s: %s", B, type(system).__name__, sol.path.describe())
     return finish(system, values, sol, counter[0], budget)
