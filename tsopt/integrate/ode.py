@@ -182,7 +182,7 @@ def check_memory(subject: str, nbytes: float, detail: str, fix: str) -> None:
 
 def batch_size(values: Mapping[str, torch.Tensor]) -> int:
     """``B`` of parameter values that are each 0-d, ``(1,)`` or ``(B,)`` (a loop over the shapes:
-    ``torch.broadcast_shapes`` costs ~30 us a call, a tenth of a short solve's Python)."""
+    ``torch.broadcast_shapes`` costs ~14 us a call against ~2.5 us, twice per solve)."""
     B = 1
     for name, v in values.items():
         if v.ndim > 1:
