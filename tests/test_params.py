@@ -220,3 +220,20 @@ def test_load_writes_the_design_into_the_module():
     assert system.k.value.item() == pytest.approx(0.0, abs=1e-14)
     # the nominal (the optimization start) is not touched
     np.testing.assert_allclose(space.start(), [1 / 3, 0.9 / 9.9, 0.625], rtol=0, atol=ROUND_TRIP_ATOL)
+
+
+@pytest.mark.parametrize("shapes", [(), ((),), ((), ()), ((1,),), ((), (1,)), ((3,),), ((), (3,), (1,)),
+                                    ((3,), (3,), ()), ((2, 3),), ((3,), (2, 3))])
+def test_batch_shape_is_torchs_broadcast_of_the_tensors(shapes):
+    from tsopt.dynamics.base import batch_shape
+
+    p = {f"v{i}": torch.zeros(s) for i, s in enumerate(shapes)}
+    p["not a tensor"] = 2.0  # ignored, as the models' calls filtered them
+    assert batch_shape(p) == tuple(torch.broadcast_shapes(*(torch.zeros(s).shape for s in shapes)))
+
+
+def test_batch_shape_refuses_sizes_that_do_not_broadcast_as_torch_does():
+    from tsopt.dynamics.base import batch_shape
+
+    with pytest.raises(RuntimeError):
+        batch_shape({"a": torch.zeros(3), "b": torch.zeros(2)})

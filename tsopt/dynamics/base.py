@@ -60,6 +60,24 @@ def scalar(v):
     return v
 
 
+def batch_shape(p: Mapping[str, object]) -> tuple[int, ...]:
+    """``torch.broadcast_shapes`` of the tensors among ``p``'s values, each 0-d or ``(B,)`` (one
+    number per member): ``(B,)``, or ``()`` where all are 0-d. A loop over the shapes, ~5x
+    cheaper than torch's (~14 us, a few per cent of a short solve's Python); any other shapes, or
+    sizes that do not broadcast, go to ``torch.broadcast_shapes`` itself (and its error)."""
+    B, batched = 1, False
+    for v in p.values():
+        if not isinstance(v, torch.Tensor) or v.ndim == 0:
+            continue
+        n = v.shape[0]
+        if v.ndim > 1 or (n != 1 and B != 1 and n != B):
+            return tuple(torch.broadcast_shapes(*(x.shape for x in p.values() if isinstance(x, torch.Tensor))))
+        batched = True
+        if n != 1:
+            B = n
+    return (B,) if batched else ()
+
+
 def per_member(fn, values: Mapping[str, object], device=None) -> dict:
     """``fn`` (a function of a ``{name: float}`` mapping returning ``{name: float}``) applied once
     where every value is a number, else member by member where some are ``(B,)`` tensors (one value

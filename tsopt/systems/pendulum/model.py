@@ -6,7 +6,15 @@ import math
 
 import torch
 
-from tsopt.dynamics.base import AbstractStandardFormSystem, Params, namespace, per_member, scalar, stack_last
+from tsopt.dynamics.base import (
+    AbstractStandardFormSystem,
+    Params,
+    batch_shape,
+    namespace,
+    per_member,
+    scalar,
+    stack_last,
+)
 from tsopt.dynamics.control import sliding_mode_acceleration
 from tsopt.params import ParamSpec, make_parameter, positive
 
@@ -192,7 +200,7 @@ class ElasticPendulum(AbstractStandardFormSystem):
 
     def initial_state(self, p: Params) -> torch.Tensor:
         r0 = scalar(p["r_eq"]) - self.delta_r(p)  # eq. (42)
-        shape = torch.broadcast_shapes(*(v.shape for v in p.values()))
+        shape = batch_shape(p)
         r0 = r0.expand(shape) if shape else r0.reshape(1)
         zero = torch.zeros_like(r0)
         theta0 = zero + p["theta0"]  # eqs. (36)-(38)

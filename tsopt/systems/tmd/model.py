@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from scipy.linalg import expm, solve_continuous_lyapunov
 
-from tsopt.dynamics.base import AbstractStandardFormSystem, Params, namespace, stack_last
+from tsopt.dynamics.base import AbstractStandardFormSystem, Params, batch_shape, namespace, stack_last
 from tsopt.params import ParamSpec, make_parameter, positive
 
 #: Nominal designs and bounds, dimensionless: ``k_a`` in units of ``m2 omega1^2`` (the squared
@@ -164,7 +164,7 @@ class TunedMassDamper(AbstractStandardFormSystem):
 
     def initial_state(self, p: Params) -> torch.Tensor:
         # x1 = x2 = 0, x1' = 1 m/s, x2' = 0 for every design: (B, 4) real
-        shape = torch.broadcast_shapes(*(v.shape for v in p.values()))
+        shape = batch_shape(p)
         B = shape[0] if shape else 1
         x0 = torch.zeros(B, 4, dtype=torch.float64, device=p["k_a"].device)
         x0[:, 2] = 1.0

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from tsopt.dynamics.base import Params, per_member, scalar
+from tsopt.dynamics.base import Params, batch_shape, per_member, scalar
 from tsopt.dynamics.rigid_body import quat_from_axis_angle, quat_mul, quat_to_matrix
 
 if TYPE_CHECKING:
@@ -29,7 +29,7 @@ EQUILIBRIUM_SWEEPS = 12  # contraction ~3 W^2 m_total L / EA ~ 1e-3 per sweep: 1
 
 
 def batch_size(p) -> int:
-    shape = torch.broadcast_shapes(*(v.shape for v in p.values() if torch.is_tensor(v)))
+    shape = batch_shape(p)
     return shape[0] if shape else 1
 
 
