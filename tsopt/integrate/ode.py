@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tsopt.dynamics.base import namespace
+from tsopt.dynamics.base import batch_shape, namespace
 from tsopt.integrate.solver import Solver
 
 #: Complex-step size of the forward sensitivities. Any value far below sqrt(machine eps) gives
@@ -181,18 +181,12 @@ def check_memory(subject: str, nbytes: float, detail: str, fix: str) -> None:
 
 
 def batch_size(values: Mapping[str, torch.Tensor]) -> int:
-    """``B`` of parameter values that are each 0-d, ``(1,)`` or ``(B,)`` (a loop over the shapes:
-    ``torch.broadcast_shapes`` costs ~14 us a call against ~2.5 us, twice per solve)."""
-    B = 1
-    for name, v in values.items():
-        if v.ndim > 1:
-            raise ValueError(f"design parameters must be 0-d or (B,); got {name} of shape {tuple(v.shape)}")
-        if v.ndim == 1 and v.shape[0] != 1:
-            if B != 1 and v.shape[0] != B:
-                raise ValueError(f"design parameters must be 0-d or (B,) with one B; {name} has {v.shape[0]} values, "
-                                 f"another parameter {B}")
-            B = v.shape[0]
-    return B
+    """``B`` of parameter values that are each 0-d or ``(B,)``
+    (:func:`tsopt.dynamics.base.batch_shape`, ~5x cheaper than ``torch.broadcast_shapes``)."""
+    shape = batch_shape(values)
+    if len(shape) > 1:
+        raise ValueError(f"design parameters must be 0-d or (B,); got batch shape {tuple(shape)}")
+    return shape[0] if shape else 1
 
 
 def to_numpy(p: Mapping[str, torch.Tensor]) -> dict[str, np.ndarray]:

@@ -27,7 +27,7 @@ class _Plain(AbstractGradientMethod):
 
     def solve(self, problem: Problem, backend: AbstractBackend) -> Solution:
         system, criterion, values, B = problem.system, problem.criterion, problem.values, problem.batch
-        p = problem.prepared if problem.prepared is not None else system.prepare(values)
+        p = problem.prepared
         n, nf = system.n_state, criterion.n_integrands
         x0 = system.initial_state(p).expand(B, n)
         s0 = torch.cat([x0, x0.new_zeros(B, nf)], dim=-1)

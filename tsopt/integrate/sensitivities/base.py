@@ -23,8 +23,7 @@ class Problem:
         values: the parameter values (design parameters and constants), each 0-d or ``(B,)``.
         batch: ``B``. t: the output times ``(T,)`` (s). t_given: the caller asked for them.
         solver: the settings. budget: the solve's budget. counter: ``[evaluations]``.
-        prepared: ``system.prepare(values)`` where the caller computed it already (the backend's
-            choice reads it), else ``None``.
+        prepared: ``system.prepare(values)`` (computed once: the backend's choice reads it too).
     """
 
     system: object
@@ -36,7 +35,7 @@ class Problem:
     solver: Solver
     budget: Budget
     counter: list
-    prepared: Mapping[str, torch.Tensor] | None = None
+    prepared: Mapping[str, torch.Tensor]
 
 
 @dataclass
