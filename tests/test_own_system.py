@@ -140,7 +140,8 @@ def test_constants_are_run_time_inputs_and_attributes_compile(my_system):
 def test_a_division_by_zero_in_the_compiled_model_fails_that_member_not_the_batch(my_system):
     """``m = 0`` divides by zero in the Duffing's acceleration: on the compiled path that member
     fails as non-finite with its reason (numpy's error model), the others run; before, numba's
-    Python error model raised ZeroDivisionError out of the whole batch."""
+    Python error model raised ZeroDivisionError out of the whole batch. The complex-step tangents
+    (numba's complex division raises under any error model) fail that member too."""
     system = my_system.DuffingOscillator(t_end=5.0)
     criterion = my_system.VibrationAndEffort(weight=0.1)  # the kernel of the tests above: nothing new compiles
     tr = tsopt.simulate(system, criterion, {"m": torch.tensor([1.0, 0.0, 0.8], dtype=torch.float64)})
@@ -150,6 +151,15 @@ def test_a_division_by_zero_in_the_compiled_model_fails_that_member_not_the_batc
     assert math.isnan(tr.psi[1].item())
     assert tr.psi[0].item() == tsopt.simulate(system, criterion).psi.item()  # the healthy members as solo
     m = {"m": torch.tensor([1.0, 0.0, 0.8], dtype=torch.float64)}
+    # numba's complex division raises under any error model: the complex-step tangents solve the
+    # members again one by one, and only the one that raised fails (before: ZeroDivisionError)
+    jvp, cstep = (tsopt.simulate(system, criterion, m, sensitivity="forward", solver=tsopt.Solver(tangents=tangents))
+                  for tangents in ("symbolic", "complex"))
+    assert cstep.path.tangents == "complex" and cstep.failed.tolist() == jvp.failed.tolist() == [False, True, False]
+    assert "division by zero" in cstep.reasons[1] and cstep.reasons[0] == cstep.reasons[2] == ""
+    for name in ("c", "g"):
+        healthy = cstep.dpsi[name][[0, 2]]
+        assert torch.allclose(healthy, jvp.dpsi[name][[0, 2]], rtol=1e-8, atol=0.0), name
     scipy = tsopt.simulate(system, criterion, m, solver=tsopt.Solver(backend="scipy", rtol=1e-6, atol=1e-8))
     assert scipy.failed.tolist() == [False, True, False], scipy.reasons  # members solved alone there too
     # torchdiffeq integrates the batch as one system: its steps fail for every member, each with the reason

@@ -14,9 +14,11 @@ common.py: ``select_initial_step``) with scipy's coefficient tables (copied, and
 scipy's); see :mod:`tsopt.integrate.backends.numba.dop853` for why.
 
 numpy's error model throughout, the model's code included (:mod:`tsopt.integrate.backends.numba.kernels`):
-a division by zero is inf or NaN, and the member fails as non-finite (a reason, not an
-exception out of a batch; the solver's own divisions are guarded); no zero check is compiled
-into the divisions: the kernel call 0.87-0.92x (pendulum, tether; experiments/benchmarks/error_model.py).
+a real division by zero is inf or NaN, and the member fails as non-finite (a reason, not an
+exception out of a batch; the solver's own divisions are guarded; numba's complex division
+raises under any error model, which :func:`~tsopt.integrate.backends.numba.dop853.solve_batch`
+handles); no zero check is compiled into the real divisions: the kernel call 0.87-0.92x
+(pendulum, tether; experiments/benchmarks/error_model.py).
 """
 # ruff: noqa: F821  (ext, valid, f, N, NF are bound by the generated module this text is appended to)
 import math

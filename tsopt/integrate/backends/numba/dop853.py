@@ -111,21 +111,35 @@ def _pool(threads: int) -> ThreadPoolExecutor:
 def solve_batch(module, Y0, P, PV, t_eval, rtol, atol, max_steps, deadline, ne, threads: int):
     """Every member of ``Y0`` ``(B, m)`` its own solo solve by the kernel ``module``'s
     ``solve_range``, the members in chunks over ``threads`` threads (the kernel runs without the
-    GIL); returns the outputs ``(B, T, m)`` and per member the status, evaluations and steps."""
+    GIL); returns the outputs ``(B, T, m)`` and per member the status, evaluations and steps.
+
+    The kernels run under numpy's error model, so a real division by zero gives inf; numba's
+    complex division raises ``ZeroDivisionError`` under any error model (the complex-step
+    tangents, the second-order kernels). Where that happens the members are solved again one
+    by one, and the one that raised fails with :data:`~tsopt.integrate.backends.numba.kernels.ZERO_DIVISION`
+    (its outputs NaN after the start), never the whole batch."""
     B, m = Y0.shape
     out = np.empty((B, t_eval.shape[0], m))
     status, nfev, steps = (np.empty(B, dtype=np.int64) for _ in range(3))
     args = (Y0, P, PV, t_eval, rtol, atol, max_steps, deadline, ne)
-    if threads <= 1 or B == 1:
-        module.solve_range(*args, 0, B, out, status, nfev, steps)
-        return out, status, nfev, steps
-    # a few chunks per thread: members differ in cost (a failing one stops early), so a thread that
-    # finishes takes the next chunk
-    size = max(1, -(-B // (4 * threads)))
-    jobs = [_pool(threads).submit(module.solve_range, *args, lo, min(B, lo + size), out, status, nfev, steps)
-            for lo in range(0, B, size)]
-    for job in jobs:
-        job.result()
+    try:
+        if threads <= 1 or B == 1:
+            module.solve_range(*args, 0, B, out, status, nfev, steps)
+            return out, status, nfev, steps
+        # a few chunks per thread: members differ in cost (a failing one stops early), so a thread
+        # that finishes takes the next chunk
+        size = max(1, -(-B // (4 * threads)))
+        jobs = [_pool(threads).submit(module.solve_range, *args, lo, min(B, lo + size), out, status, nfev, steps)
+                for lo in range(0, B, size)]
+        for job in jobs:
+            job.result()
+    except ZeroDivisionError:
+        for b in range(B):
+            try:
+                module.solve_range(*args, b, b + 1, out, status, nfev, steps)
+            except ZeroDivisionError:
+                out[b, 0], out[b, 1:] = Y0[b], np.nan
+                status[b], nfev[b], steps[b] = kernels.ZERO_DIVISION, 0, 0
     return out, status, nfev, steps
 
 

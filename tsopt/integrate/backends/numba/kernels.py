@@ -39,7 +39,9 @@ log = logging.getLogger("tsopt")
 
 #: member status codes (as in the DOP853 template) and their reasons
 OK, INVALID, TOO_SMALL, BUDGET, NONFINITE, WALL = 0, 1, 2, 3, 4, 5
+ZERO_DIVISION = 6  # set in Python (dop853.solve_batch): numba's complex division raised
 REASONS = {
+    ZERO_DIVISION: "division by zero in the model's complex arithmetic (complex-step tangents)",
     TOO_SMALL: "DOP853: required step size is less than spacing between numbers",
     BUDGET: "DOP853: step budget spent (solver.max_steps={max_steps})",
     NONFINITE: "non-finite initial state or right-hand side at the start",
@@ -253,7 +255,8 @@ def _warm(module, mode: str, width: int) -> None:
         for fn, args in calls:
             try:
                 fn(*args)
-            except ArithmeticError:  # the dummy inputs divide by zero in the model: its code ran, so it loaded
+            except ArithmeticError:  # a complex zero divisor of the dummy inputs (numba's complex division raises
+                # under any error model): the model's code ran, so it loaded
                 pass
 
 
