@@ -292,3 +292,17 @@ def test_error_model_tiny(tmp_path, monkeypatch, capsys):
     assert json.loads((tmp_path / "r.json").read_text())[0]["model"] == "pendulum"
     with pytest.raises(SystemExit):
         script.main(["--models", "pendulumm"])
+
+
+@pytest.mark.slow  # two fresh processes each compile the pendulum's kernel (~5-10 s each)
+def test_compile_time_tiny(tmp_path, capsys):
+    script = load("experiments/benchmarks/compile_time.py")
+    rows = script.main(["--models", "pendulum", "--modes", "values", "--repeats", "1", "--against", "HEAD",
+                        "--json", str(tmp_path / "r.json")])
+    out = capsys.readouterr().out
+    assert re.fullmatch(r"pendulum values: current \d+\.\d\d s, HEAD \d+\.\d\d s, ratio \d+\.\d\d "
+                        r"\(values solve bit for bit equal\)", out.strip()), out
+    assert rows[0]["current_s"] > 0.1 and rows[0]["HEAD_s"] > 0.1  # a compilation, not a cache hit
+    assert json.loads((tmp_path / "r.json").read_text())[0]["mode"] == "values"
+    with pytest.raises(SystemExit):
+        script.main(["--against", "no-such-revision", "--repeats", "1"])

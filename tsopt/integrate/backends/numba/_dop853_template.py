@@ -5,8 +5,14 @@ traced model's ``ext``/``valid`` (:mod:`tsopt.integrate.trace`), ``N``/``NF`` (s
 integrand sizes), the binding of ``f`` (what the solver integrates: the values ``ext``, the
 forward sensitivities ``jvp``/``dual``/``fwd``, or the second-order ones ``sofwd``) and this
 file, into the kernel cache directory, so that numba caches the machine code on disk
-(``cache=True`` needs a module file): a model's first solve compiles for ~10 s, later processes
-load the cache.
+(``cache=True`` needs a module file): a model's first solve compiles for ~5 s (the pendulum;
+the 3-particle tether's jvp kernel ~13 s), later processes load the cache.
+
+Explicit loops, no numpy array expressions (``y[:ne] / scale``, ``np.sum``, ``ys[1:] = np.nan``):
+each of those instantiates numba's broadcasting machinery and cost ~4 s of compilation per kernel
+module (0.56-0.69x the compile time of a values kernel, the same machine code's outputs bit for
+bit: experiments/benchmarks/compile_time.py --against 42a5963). The loops add in index order, as
+numba's ``np.sum`` does, so the sums are the same bits.
 
 A line-by-line port of scipy's DOP853 (scipy/integrate/_ivp/rk.py: ``rk_step``,
 ``_estimate_error_norm``, ``_step_impl``, ``_dense_output_impl``, ``Dop853DenseOutput``;
@@ -43,8 +49,27 @@ _ERR_EXP = -1.0 / 8.0  # DOP853's error estimator order is 7
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _rms(v):
-    return math.sqrt(np.sum(v * v) / v.size)
+def _fill(ys, j, v):
+    """Rows j.. of ys set to v (explicit loops: numpy's array expressions cost compile time)."""
+    for jj in range(j, ys.shape[0]):
+        for i in range(ys.shape[1]):
+            ys[jj, i] = v
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _hold(ys, j, y):
+    """Rows j.. of ys set to the state y."""
+    for jj in range(j, ys.shape[0]):
+        for i in range(ys.shape[1]):
+            ys[jj, i] = y[i]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _finite(v):
+    for i in range(v.shape[0]):
+        if not math.isfinite(v[i]):
+            return False
+    return True
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -106,35 +131,51 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ne, ys):
     K = np.empty((16, m))
     t = t_eval[0]
     tb = t_eval[T - 1]
-    y = y0.copy()
-    ys[0] = y
+    y = np.empty(m)
+    for i in range(m):
+        y[i] = y0[i]
+        ys[0, i] = y0[i]
     f(t, y, p, K[0])
     nfev = 1
-    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(K[0]))):
-        ys[1:] = np.nan
+    if not (_finite(y) and _finite(K[0])):
+        _fill(ys, 1, np.nan)
         return NONFINITE, nfev, 0
     if not valid(y, pv):
-        for j in range(1, T):
-            ys[j] = y
+        _hold(ys, 1, y)
         return INVALID, nfev, 0
     # initial step, scipy.integrate._ivp.common.select_initial_step, on the controlled components
     interval = abs(tb - t)
-    scale = atol + np.abs(y[:ne]) * rtol
-    d0 = _rms(y[:ne] / scale)
-    d1 = _rms(K[0, :ne] / scale)
+    # numba's np.sum adds in index order, as these loops do: the same bits
+    s0 = 0.0
+    s1 = 0.0
+    scale = np.empty(ne)
+    for i in range(ne):
+        scale[i] = atol + abs(y[i]) * rtol
+        v = y[i] / scale[i]
+        s0 += v * v
+        v = K[0, i] / scale[i]
+        s1 += v * v
+    d0 = math.sqrt(s0 / ne)
+    d1 = math.sqrt(s1 / ne)
     h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
     h0 = min(h0, interval)
-    ytmp = y + h0 * K[0]
+    ytmp = np.empty(m)
+    for i in range(m):
+        ytmp[i] = y[i] + h0 * K[0, i]
     f(t + h0, ytmp, p, K[1])
     nfev += 1
-    d2 = _rms((K[1, :ne] - K[0, :ne]) / scale) / h0
+    s2 = 0.0
+    for i in range(ne):
+        v = (K[1, i] - K[0, i]) / scale[i]
+        s2 += v * v
+    d2 = math.sqrt(s2 / ne) / h0
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
     else:
         h1 = (0.01 / max(d1, d2)) ** (1.0 / 8.0)
     h_abs = min(100 * h0, h1, interval)
     if not math.isfinite(h_abs):
-        ys[1:] = np.nan
+        _fill(ys, 1, np.nan)
         return NONFINITE, nfev, 0
     j = 1
     steps = 0
@@ -144,12 +185,10 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ne, ys):
     F = np.empty((7, m))
     while t < tb:
         if steps >= max_steps:
-            for jj in range(j, T):
-                ys[jj] = np.nan
+            _fill(ys, j, np.nan)
             return BUDGET, nfev, steps
         if deadline > 0.0 and steps % 1024 == 1023 and _now() > deadline:
-            for jj in range(j, T):
-                ys[jj] = np.nan
+            _fill(ys, j, np.nan)
             return WALL, nfev, steps
         steps += 1
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
@@ -158,8 +197,7 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ne, ys):
         rejected = False
         while True:
             if not h_abs >= min_step:  # also catches a NaN step
-                for jj in range(j, T):
-                    ys[jj] = np.nan
+                _fill(ys, j, np.nan)
                 return TOO_SMALL, nfev, steps
             t_new = t + h_abs
             if t_new > tb:
@@ -194,8 +232,11 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ne, ys):
                 sc = atol + max(abs(y[i]), abs(y_new[i])) * rtol
                 err5[i] = err5[i] / sc
                 err3[i] = err3[i] / sc
-            e5 = np.sum(err5 * err5)
-            e3 = np.sum(err3 * err3)
+            e5 = 0.0
+            e3 = 0.0
+            for i in range(ne):
+                e5 += err5[i] * err5[i]
+                e3 += err3[i] * err3[i]
             if e5 == 0.0 and e3 == 0.0:
                 err = 0.0
             else:
@@ -245,8 +286,7 @@ def solve(y0, p, pv, t_eval, rtol, atol, max_steps, deadline, ne, ys):
             y[i] = y_new[i]
             K[0, i] = K[_NS, i]
         if not valid(y, pv):
-            for jj in range(j, T):
-                ys[jj] = y
+            _hold(ys, j, y)
             return INVALID, nfev, steps
     return OK, nfev, steps
 

@@ -156,8 +156,10 @@ def _template() -> str:
     return _TEMPLATE.read_text()
 
 
-def module_source(traced: TracedModel, mode: str) -> str:
-    """The kernel module of ``traced`` in ``mode``: the model's code, the template, the binding."""
+def module_source(traced: TracedModel, mode: str, template: str | None = None) -> str:
+    """The kernel module of ``traced`` in ``mode``: the model's code, the template, the binding.
+    ``template``: another DOP853 template's text (experiments/benchmarks/compile_time.py compares
+    two); None: the engine's."""
     if mode not in MODES:
         raise ValueError(f"kernel mode {mode!r} is unknown; allowed: {list(MODES)}")
     header = f"forward={mode != 'values'}"
@@ -179,7 +181,7 @@ def module_source(traced: TracedModel, mode: str) -> str:
         f"import numba\n{traced.source}{extra}\n\nN = {traced.n}\nNF = {traced.nf}\n"
         "ext = numba.njit(cache=True, error_model='numpy')(ext)\n"
         "valid = numba.njit(cache=True, error_model='numpy')(valid)\n\n"
-        f"{_template()}\n{binding}"
+        f"{_template() if template is None else template}\n{binding}"
     )
 
 
