@@ -40,10 +40,12 @@ def pytest_configure(config):
     )
     config.addinivalue_line("markers", "core: run at the declared minimum dependency versions too (.ci/run)")
     config.addinivalue_line("markers", "xdist_group(name): tests that one pytest-xdist worker runs together")
+    config.addinivalue_line("markers", "torch_compile: the test torch.compiles (run in the worker that does)")
 
 
 def _uses_torch_compile(item) -> bool:
-    return item.module.__name__.endswith("test_torch_path") or "compiled-step" in item.nodeid
+    return (item.module.__name__.endswith("test_torch_path") or "compiled-step" in item.nodeid
+            or item.get_closest_marker("torch_compile") is not None)
 
 
 def pytest_collection_modifyitems(config, items):

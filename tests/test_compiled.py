@@ -417,7 +417,9 @@ _SYSTEMS = {
 }
 
 
-@pytest.mark.parametrize("name", list(_SYSTEMS))
+# the tether's pair of kernels costs ~35 s to compile (no other default test compiles its complex one):
+# slow; the pendulum and the TMD check the same property in the default suite
+@pytest.mark.parametrize("name", [pytest.param(k, marks=pytest.mark.slow) if k == "tss" else k for k in _SYSTEMS])
 def test_symbolic_forward_sensitivities_equal_the_complex_step(name):
     """The generated jvp kernel (the default) and the complex-step kernel are exact derivatives
     of the same scheme: psi and dpsi agree to rounding, which the adaptive steps (the tangents
@@ -587,7 +589,8 @@ def test_implicit_path_reports_a_non_finite_member():
     assert "non-finite" in tr.reasons[1]
 
 
-@pytest.mark.parametrize("name", ["pendulum", "tmd", "tether"])
+# the tether's dual kernel costs ~15 s to compile and no other default test uses it: slow
+@pytest.mark.parametrize("name", ["pendulum", "tmd", pytest.param("tether", marks=pytest.mark.slow)])
 def test_one_pass_tangents_equal_jvp_bit_for_bit(name):
     """``dual`` (one direction, each tangent right after its value) is ``jvp``'s statements in
     another order: the same values and tangents to the last bit (the kernel modules' own

@@ -54,6 +54,15 @@ class _Marker:
         return (exec, (f"open({self.path!r}, 'w').write('planted code ran')",))
 
 
+def _seed_fallback(source: Path, tmp: Path) -> Path:
+    """``<tmp>/tsopt-kernels-<uid>``, the directory a refused cache falls back to, holding a copy of
+    the trusted cache (mtimes kept: numba's stamps match), so that the run loads the kernel instead
+    of compiling it again (~10 s a test with an empty cache)."""
+    fallback = tmp / f"tsopt-kernels-{os.getuid()}"
+    shutil.copytree(source, fallback)
+    return fallback
+
+
 def _plant(source: Path, planted: Path, marker: Path) -> None:
     shutil.copytree(source, planted)
     for index in planted.glob("__pycache__/*.nbi"):  # numba's first read: pickle.load(index)
@@ -76,11 +85,12 @@ def test_a_planted_kernel_cache_runs_nothing(compiled, tmp_path, owner):
             os.lchown(d, 65534, 65534)  # nobody
         os.chmod(planted, 0o755)
         os.chmod(planted / "__pycache__", 0o755)
+    fallback = _seed_fallback(source, tmp_path / "tmp")
     out, err = _simulate(planted, tmp_path / "tmp")
     assert not marker.exists(), "planted code ran"
-    why = "is owned by uid 65534" if owner == "another user" else "is writable by group or others (mode 777)"
-    assert f"kernel cache: {planted} {why}" in err
-    assert str(tmp_path / "tmp") in err  # the directory used instead is named
+    why = (f"is owned by uid 65534, not by this user (uid {os.getuid()})" if owner == "another user"
+           else "is writable by group or others (mode 777)")
+    assert f"kernel cache: {planted} {why}; using {fallback}" in err  # the directory used instead is named
     assert out["psi"] == psi
 
 
@@ -92,8 +102,10 @@ def test_a_symbolic_link_as_kernel_cache_is_not_followed(compiled, tmp_path):
     os.chmod(planted / "__pycache__", 0o700)
     link = tmp_path / "link"
     link.symlink_to(planted)
+    fallback = _seed_fallback(source, tmp_path / "tmp")
     out, err = _simulate(link, tmp_path / "tmp")
-    assert not marker.exists() and f"kernel cache: {link} is a symbolic link" in err and out["psi"] == psi
+    assert not marker.exists() and f"kernel cache: {link} is a symbolic link; using {fallback}" in err
+    assert out["psi"] == psi
 
 
 @pytest.mark.parametrize("what", ["generated module", "machine code"])

@@ -146,10 +146,12 @@ def test_slsqp_stopping_at_its_start_under_a_huge_gradient_says_so():
     depends on scipy and the BLAS: the stored study (scipy 1.17.1) stalled there, and so did the
     whole sweep rerun with 1.17.1 on an AMD EPYC and scipy 1.15.3 there, while single runs with
     1.17.1 on that machine moved (17 simulations with OPENBLAS_NUM_THREADS=1, 74 with 2). The same
-    start with psi scaled by 1e6 (gradient ~4e11) stalls on both versions and both thread counts."""
+    start with psi scaled by 1e6 (gradient ~4e11) stalls on both versions and both thread counts.
+    (The scaling is a weighted sum, applied after the solve: the unscaled criterion's kernel, which
+    other tests compile too, not one of its own.)"""
     model = tsopt.ElasticPendulum()
     space = DesignSpace.for_concept(model, "global")
-    huge = tsopt.DesignProblem(model, tsopt.SquaredStateIntegral("theta", weight=1e6), space)
+    huge = tsopt.DesignProblem(model, tsopt.WeightedSum([tsopt.SquaredStateIntegral("theta")], [1e6]), space)
     stalled = tsopt.SLSQP(maxiter=20).minimize(huge, space.random_start(1))
     assert stalled.n_simulations == 1 and np.allclose(stalled.x, space.random_start(1))
     assert "did not move from its start" in stalled.stop_reason and "not a minimum" in stalled.stop_reason

@@ -82,6 +82,7 @@ def test_pendulum_accuracy_tiny(capsys):
     assert "tsopt.simulate.Solver() default is" in out and "\nend: load average" in out
 
 
+@pytest.mark.torch_compile  # its dry run of the GPU rows compiles dopri8's steps
 def test_pendulum_speed_tiny(capsys):
     load("experiments/benchmarks/pendulum_speed.py").main(["--t-end", "0.5", "--repeats", "1", "--big", "8", "--loop-sample", "2",
                                                            "--device", "cpu", "--device-sizes", "4"])

@@ -14,6 +14,9 @@ from tsopt.params import DesignSpace
 from tsopt.systems.pendulum import ElasticPendulum
 
 TIGHT = Solver(rtol=1e-10, atol=1e-12)
+#: the tests of what a criterion computes run on scipy: the same model code, no kernel compiled for
+#: a criterion structure no other test uses (~5 s each with an empty kernel cache)
+SCIPY_TIGHT = Solver(backend="scipy", rtol=1e-10, atol=1e-12)
 
 #: A design that leaves the model's domain mid-run: with the controller pumping energy in
 #: (k = -4) and almost no damping the pendulum overturns and r reaches r_min at t ~ 6.1 s.
@@ -99,7 +102,7 @@ def test_weighted_sum_combines_member_criteria_torchdiffeq():
 
 
 def test_weighted_sum_combines_member_criteria_scipy(short_pendulum):
-    _check_weighted_sum(short_pendulum, TIGHT)
+    _check_weighted_sum(short_pendulum, SCIPY_TIGHT)
 
 
 def test_weighted_sum_needs_one_weight_per_criterion():
@@ -108,8 +111,8 @@ def test_weighted_sum_needs_one_weight_per_criterion():
 
 
 def test_weighted_criterion_scales(short_pendulum):
-    a = simulate(short_pendulum, SquaredStateIntegral("theta", weight=3.0), solver=TIGHT)
-    b = simulate(short_pendulum, SquaredStateIntegral("theta"), solver=TIGHT)
+    a = simulate(short_pendulum, SquaredStateIntegral("theta", weight=3.0), solver=SCIPY_TIGHT)
+    b = simulate(short_pendulum, SquaredStateIntegral("theta"), solver=SCIPY_TIGHT)
     # the weighted integrand changes the step sequence slightly: solver-accuracy agreement,
     # measured 2e-12 at rtol 1e-10; 1e-8
     assert a.psi.item() == pytest.approx(3.0 * b.psi.item(), rel=1e-8)
@@ -212,7 +215,8 @@ def test_no_criterion_torchdiffeq_gives_zero_psi():
 
 
 def test_no_criterion_scipy_gives_zero_psi():
-    tr = simulate(ElasticPendulum(t_end=1.0))  # the documented default: psi = 0
+    tr = simulate(ElasticPendulum(t_end=1.0), solver=Solver(backend="scipy"))  # the documented default: psi = 0
+    assert tr.path.backend == "scipy"
     assert tr.psi.tolist() == [0.0]
     assert not bool(tr.failed.any())
 
