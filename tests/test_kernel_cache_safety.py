@@ -18,6 +18,10 @@ from pathlib import Path
 
 import pytest
 
+#: one worker runs these tests: the module's fixture compiles the TMD's kernel in a fresh cache
+#: (~10 s), once, not once in every worker
+pytestmark = pytest.mark.xdist_group("kernel_cache_safety")
+
 SCRIPT = """
 import json, tsopt
 tr = tsopt.simulate(tsopt.TunedMassDamper(t_end=10.0), tsopt.SquaredStateIntegral("x1"))
