@@ -247,6 +247,31 @@ def test_a_new_constant_reuses_the_compiled_kernel(pendulum):
     assert len(set(kernels.loaded()) - before) == 1  # a new criterion is a new structure
 
 
+def test_a_changed_attribute_of_the_same_objects_is_a_new_trace():
+    """The trace memo is keyed by the attributes a trace may bake in, read every solve: an
+    attribute changed in place (the criterion's weight, a buffer's values) gives a new trace,
+    nn.Module's own bookkeeping (a hook, which the fingerprint skips) does not."""
+    system, crit = ElasticPendulum(t_end=1.0), SquaredStateIntegral("theta")
+
+    def tm():
+        crit.bind(system)
+        values = system.values()
+        return traced(system, crit, values, system.prepare(values))
+
+    first = tm()
+    assert tm() is first
+    handle = system.register_forward_hook(lambda *args: None)
+    assert tm() is first
+    handle.remove()
+    crit.weight = 3.0
+    weighted = tm()
+    assert weighted is not first and weighted.source != first.source and "3.0" in weighted.source
+    system.register_buffer("probe", torch.zeros(2, **F64))
+    with_buffer = tm()
+    system.probe[0] = 1.0  # in place
+    assert tm() is not with_buffer
+
+
 def test_a_batch_whose_members_differ_in_a_constant_equals_their_solo_models():
     """Constants given per member: each member bit for bit the solo solve of a model built with
     that constant (values and forward sensitivities)."""

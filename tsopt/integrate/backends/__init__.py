@@ -52,6 +52,12 @@ def _constant(v):
     return None
 
 
+#: nn.Module's own bookkeeping (parameter, buffer and submodule dicts, hooks): what a trace reads of
+#: it the fingerprint covers otherwise (buffers by name, submodules one by one; parameters and hooks
+#: are no constants), so it is skipped: ~2.5x cheaper, the same fingerprint otherwise
+_MODULE_INTERNALS = frozenset(vars(nn.Module())) - {"training"}
+
+
 def _fingerprint(module) -> tuple:
     """What a trace may bake into the code: the plain attributes (numbers, strings, containers of
     them and arrays) and buffers of the module and its submodules. A changed attribute is a new
@@ -60,6 +66,8 @@ def _fingerprint(module) -> tuple:
     items: list = [type(module).__qualname__]
     for name, sub in module.named_modules():
         for k, v in vars(sub).items():
+            if k in _MODULE_INTERNALS:
+                continue
             c = _constant(v)
             if c is not None:
                 items.append((name, k, c))
