@@ -247,6 +247,23 @@ def test_a_new_constant_reuses_the_compiled_kernel(pendulum):
     assert len(set(kernels.loaded()) - before) == 1  # a new criterion is a new structure
 
 
+def test_traces_that_differ_only_in_their_constants_share_the_values_kernel(pendulum):
+    """Which parameters carry tangents (the trace's constants: a quantity that is a design
+    parameter in one study and frozen in another) shapes the forward-mode kernels only: the values
+    and complex-step kernels are the same code, one module. Counted, not timed."""
+    values = pendulum.values()
+    p = pendulum.prepare(values)
+    free, frozen = trace(pendulum, THETA, p), trace(pendulum, THETA, p, constants=["c", "d"])
+    assert free.source == frozen.source and free.digest != frozen.digest
+    for mode in ("values", "complex"):
+        assert kernels.module_source(free, mode) == kernels.module_source(frozen, mode), mode
+    for mode in ("symbolic", "dual"):
+        assert kernels.module_source(free, mode) != kernels.module_source(frozen, mode), mode
+    before = set(kernels.loaded())
+    module = kernels.load(free, "values")
+    assert kernels.load(frozen, "values") is module and len(set(kernels.loaded()) - before) <= 1
+
+
 def test_a_changed_attribute_of_the_same_objects_is_a_new_trace():
     """The trace memo is keyed by the attributes a trace may bake in, read every solve: an
     attribute changed in place (the criterion's weight, a buffer's values) gives a new trace,

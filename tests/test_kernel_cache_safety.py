@@ -18,14 +18,17 @@ from pathlib import Path
 
 import pytest
 
-#: one worker runs these tests: the module's fixture compiles the TMD's kernel in a fresh cache
-#: (~10 s), once, not once in every worker
+from tsopt.integrate.backends.numba.kernels import cache_dir
+
+#: one worker runs these tests: the module's fixture copies the TMD's kernel into a fresh cache,
+#: once, not once in every worker
 pytestmark = pytest.mark.xdist_group("kernel_cache_safety")
 
 SCRIPT = """
-import json, tsopt
+import json, sys, tsopt
 tr = tsopt.simulate(tsopt.TunedMassDamper(t_end=10.0), tsopt.SquaredStateIntegral("x1"))
-print(json.dumps({"psi": float(tr.psi[0]), "failed": bool(tr.failed[0]), "path": tr.path.to_dict()}))
+modules = sorted(m.__file__ for name, m in sys.modules.items() if name.startswith("tsopt_kernel_"))
+print(json.dumps({"psi": float(tr.psi[0]), "failed": bool(tr.failed[0]), "path": tr.path.to_dict(), "modules": modules}))
 """
 
 
@@ -39,11 +42,21 @@ def _simulate(cache: Path, tmp: Path) -> tuple[dict, str]:
 
 @pytest.fixture(scope="module")
 def compiled(tmp_path_factory):
-    """A private kernel cache holding the TMD's values kernel, and the psi it gives."""
+    """A private kernel cache holding the TMD's values kernel, and the psi it gives.
+
+    The kernel is the suite's own (the kernel cache every test uses, where it is compiled once or
+    found), copied with its mtimes (numba's stamps match), so that no test here compiles it again."""
+    out, _ = _simulate(cache_dir(), tmp_path_factory.mktemp("tmp"))
+    assert out["path"]["backend"] == "numba" and not out["failed"]
+    (module,) = map(Path, out["modules"])
     cache = tmp_path_factory.mktemp("trusted")
     os.chmod(cache, 0o700)
-    out, _ = _simulate(cache, tmp_path_factory.mktemp("tmp"))
-    assert out["path"]["backend"] == "numba" and not out["failed"]
+    (cache / "__pycache__").mkdir()
+    shutil.copy2(module, cache)
+    for f in module.parent.glob(f"__pycache__/{module.stem}.*"):
+        shutil.copy2(f, cache / "__pycache__")
+    again, err = _simulate(cache, tmp_path_factory.mktemp("tmp"))
+    assert again["psi"] == out["psi"] and "kernel cache" not in err
     assert list(cache.glob("__pycache__/*.nbi")), "numba wrote no index files: nothing to plant"
     return cache, out["psi"]
 

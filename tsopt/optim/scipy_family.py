@@ -21,7 +21,6 @@ from typing import final
 
 import numpy as np
 from scipy.optimize import BFGS, Bounds, NonlinearConstraint, OptimizeResult, minimize
-from scipy.stats import qmc
 
 from tsopt.optim.base import AbstractOptimizer, BudgetSpent, bounds_only, finite, positive_int
 from tsopt.optim.constraints import VIOLATION_TOL, ConstraintSet
@@ -500,6 +499,8 @@ class MultiStartLBFGSB(AbstractOptimizer):
     def starts(self, problem: DesignProblem, x0=None) -> np.ndarray:
         """``(n_starts, h)``: the nominal design first, then the hypercube's points."""
         first = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
+        from scipy.stats import qmc  # scipy.stats costs ~0.4 s to import: only a multi-start run pays it
+
         rest = qmc.LatinHypercube(d=problem.dim, seed=self.seed).random(self.n_starts - 1) if self.n_starts > 1 else []
         return np.vstack([first[None], np.asarray(rest, dtype=float).reshape(-1, problem.dim)])
 

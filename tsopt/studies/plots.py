@@ -2,14 +2,26 @@
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+
+class _Pyplot:
+    """``matplotlib.pyplot`` with the Agg backend, imported on first use: matplotlib costs ~0.5 s
+    of every process's start (the CLI, each sweep job, each run with ``figures=false``), which a
+    run that draws nothing should not pay."""
+
+    def __getattr__(self, name: str):
+        matplotlib = importlib.import_module("matplotlib")
+        matplotlib.use("Agg")
+        pyplot = importlib.import_module("matplotlib.pyplot")
+        return getattr(pyplot, name)
+
+
+plt = _Pyplot()
 
 COLORS = {"original": "0.55", "lbfgsb": "tab:blue", "cmaes": "tab:red", "slsqp": "tab:green", "paper": "tab:purple"}
 

@@ -131,7 +131,8 @@ def code_version() -> dict:
 
 def provenance(cfg=None, seeds: Mapping | None = None) -> dict:
     """Versions, git commit, seeds, device and command line of this process."""
-    import cma
+    import importlib.metadata
+
     import hydra
     import numpy
     import scipy
@@ -149,7 +150,7 @@ def provenance(cfg=None, seeds: Mapping | None = None) -> dict:
         "numpy": numpy.__version__,
         "scipy": scipy.__version__,
         "torchdiffeq": getattr(torchdiffeq, "__version__", "unknown"),
-        "cma": cma.__version__,
+        "cma": importlib.metadata.version("cma"),  # its metadata, not an import: cma costs ~0.5 s to import
         "hydra": hydra.__version__,
         "device": None if cfg is None else str(cfg.device),
         "torch_threads": torch.get_num_threads(),
