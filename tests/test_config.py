@@ -75,7 +75,9 @@ def test_experiment_composes(choice):
     assert (cfg.benchmark is None) != (cfg.analysis is None), "an experiment is a benchmark or an analysis"
     if cfg.benchmark is not None:
         for name, node in cfg.benchmark.optimizer_configs.items():
-            assert instantiate(node).name == name
+            # a key is the optimizer's name, or the name and a variant (multistart_clustered, cmaes_bipop)
+            opt = instantiate(node).name
+            assert name == opt or name.startswith(opt + "_"), (name, opt)
     else:
         assert callable(get_method(cfg.analysis.fn))
     assert isinstance(instantiate(cfg.system.model), tsopt.AbstractSystem)

@@ -121,7 +121,8 @@ def test_multistart_lbfgsb_batches_its_starts_and_lands_on_the_known_optimum():
     r = opt.minimize(pr)
     best = system.h2_optimum()
     assert r.params["k_a"] == pytest.approx(best["k_a"], rel=2e-3) and r.params["c_a"] == pytest.approx(best["c_a"], rel=2e-3)
-    assert r.stop_reason.startswith("4 of 4 starts converged in ")
+    assert r.stop_reason.startswith("4 starts in ") and "(4 converged)" in r.stop_reason
+    assert [s["status"] for s in r.runs] == ["converged"] * 4
     rounds = int(r.stop_reason.split(" in ")[1].split()[0])
     assert rounds == len(r.history) and rounds < r.n_gradients  # several starts per batched solve
     assert r.n_gradients == r.n_simulations  # forward sensitivities: one solve per evaluation

@@ -340,9 +340,12 @@ def _budgeted(name: str):
         if name == "de":
             kw.update(popsize=3)  # 6 members per generation
         opt = tsopt.get_optimizer(name, **kw)
-        # population methods check the budget between generations: at most one generation over
-        over = {"cmaes": 5, "de": 5}.get(name, 0)
+        # DE checks the budget between generations: at most one generation over; CMA-ES does not
+        # ask a generation that would exceed it
+        over = {"de": 5}.get(name, 0)
         return opt, ("n_simulations", 25, over)
+    if name == "screen":  # its budget is in solves: the screen and the polish together
+        return tsopt.get_optimizer(name, n_screen=16, n_polish=2, max_simulations=25), ("n_simulations", 25, 0)
     opt = tsopt.get_optimizer(name, maxfun=4, **({"n_starts": 2} if name == "multistart" else {}))
     return opt, ("n_gradients", 4 * (2 if name == "multistart" else 1), 0)  # multistart: per start
 

@@ -22,7 +22,7 @@ from hydra.utils import get_method
 
 from tsopt.criteria import SlidingModeEffort
 from tsopt.integrate.solver import Solver
-from tsopt.optim import CMAES, LBFGSB, SLSQP, DifferentialEvolution, DualAnnealing, MultiStartLBFGSB, TrustConstr, TrustNewton
+from tsopt.optim import CMAES, LBFGSB, SLSQP, DifferentialEvolution, DualAnnealing, MultiStartLBFGSB, Screen, TrustConstr, TrustNewton
 from tsopt.optim.multicriteria import Lexicographic
 from tsopt.systems import SCHEMAS
 
@@ -38,7 +38,7 @@ _SOLVER = constructor_defaults(Solver)
 _LBFGSB, _SLSQP, _CMAES = constructor_defaults(LBFGSB), constructor_defaults(SLSQP), constructor_defaults(CMAES)
 _TRUST, _MULTI = constructor_defaults(TrustConstr), constructor_defaults(MultiStartLBFGSB)
 _DE, _DA = constructor_defaults(DifferentialEvolution), constructor_defaults(DualAnnealing)
-_NEWTON = constructor_defaults(TrustNewton)
+_NEWTON, _SCREEN = constructor_defaults(TrustNewton), constructor_defaults(Screen)
 
 
 @dataclass
@@ -105,12 +105,33 @@ class SLSQPConf:
 @dataclass
 class MultiStartConf:
     _target_: str = "tsopt.MultiStartLBFGSB"
-    n_starts: int = _MULTI["n_starts"]  # the nominal design + a seeded Latin hypercube in the unit box
+    n_starts: int = _MULTI["n_starts"]  # the nominal design + n_starts - 1 seeded points of the sampler
     seed: int = _MULTI["seed"]
     maxiter: int = _MULTI["maxiter"]  # per start
     maxfun: int = _MULTI["maxfun"]
     ftol: float = _MULTI["ftol"]
     gtol: float = _MULTI["gtol"]
+    sampler: str = _MULTI["sampler"]  # lhs | sobol | random
+    method: str = _MULTI["method"]  # L-BFGS-B | SLSQP
+    cluster_radius: float = _MULTI["cluster_radius"]  # scaled units; 0: no start is dropped
+    max_simulations: Optional[int] = _MULTI["max_simulations"]  # solves of the whole run
+
+
+@dataclass
+class ScreenConf:
+    _target_: str = "tsopt.Screen"
+    n_screen: int = _SCREEN["n_screen"]  # Sobol points screened (besides the start)
+    batch: int = _SCREEN["batch"]  # designs per screening solve
+    n_polish: int = _SCREEN["n_polish"]  # the best distinct screened points polished
+    min_distance: float = _SCREEN["min_distance"]  # the picks' least pairwise distance (scaled units)
+    method: str = _SCREEN["method"]  # L-BFGS-B | SLSQP
+    maxiter: int = _SCREEN["maxiter"]  # per pick
+    maxfun: int = _SCREEN["maxfun"]
+    ftol: float = _SCREEN["ftol"]
+    gtol: float = _SCREEN["gtol"]
+    cluster_radius: float = _SCREEN["cluster_radius"]
+    seed: int = _SCREEN["seed"]
+    max_simulations: Optional[int] = _SCREEN["max_simulations"]  # screen and polish together
 
 
 @dataclass
@@ -142,7 +163,11 @@ class CMAESConf:
     tolfun: float = _CMAES["tolfun"]
     tolx: float = _CMAES["tolx"]
     seed: int = _CMAES["seed"]
-    max_simulations: Optional[int] = _CMAES["max_simulations"]
+    max_simulations: Optional[int] = _CMAES["max_simulations"]  # all restarts together
+    restarts: int = _CMAES["restarts"]  # IPOP / BIPOP restarts after the first run (pycma's fmin)
+    bipop: bool = _CMAES["bipop"]  # false: IPOP (population x incpopsize per restart); true: BIPOP
+    incpopsize: float = _CMAES["incpopsize"]
+    restart_from: str = _CMAES["restart_from"]  # random (uniform in the box) | start
 
 
 @dataclass
@@ -287,6 +312,7 @@ def register_configs() -> None:
     cs.store(group="optimizer", name="slsqp_schema", node=SLSQPConf)
     cs.store(group="optimizer", name="trust_constr_schema", node=TrustConstrConf)
     cs.store(group="optimizer", name="multistart_schema", node=MultiStartConf)
+    cs.store(group="optimizer", name="screen_schema", node=ScreenConf)
     cs.store(group="optimizer", name="cmaes_schema", node=CMAESConf)
     cs.store(group="optimizer", name="de_schema", node=DEConf)
     cs.store(group="optimizer", name="dual_annealing_schema", node=DualAnnealingConf)

@@ -10,7 +10,10 @@ defaults:
   - /optimizer@benchmark.optimizer_configs.trust_constr: trust_constr
   - /optimizer@benchmark.optimizer_configs.newton: newton
   - /optimizer@benchmark.optimizer_configs.multistart: multistart
+  - /optimizer@benchmark.optimizer_configs.multistart_clustered: multistart
+  - /optimizer@benchmark.optimizer_configs.screen: screen
   - /optimizer@benchmark.optimizer_configs.cmaes: cmaes
+  - /optimizer@benchmark.optimizer_configs.cmaes_bipop: cmaes
   - /optimizer@benchmark.optimizer_configs.de: de
   - /optimizer@benchmark.optimizer_configs.dual_annealing: dual_annealing
   - /concept@benchmark.concept_configs.controller: controller
@@ -32,7 +35,12 @@ benchmark:
   lockstep: false  # each CMA-ES run on its own, so that its wall time is its own
   optimizer_configs:
     # the stochastic optimizers draw from the seed of the start
-    multistart: {seed: "${start.seed}", n_starts: 4}
+    # the first study's multi-start: 4 starts of a Latin hypercube, none dropped
+    multistart: {seed: "${start.seed}", n_starts: 4, sampler: lhs, cluster_radius: 0.0}
+    # issue 23's global searches (experiments/optimizers/README.md, "Global searches")
+    multistart_clustered: {seed: "${start.seed}", n_starts: 64, sampler: sobol, cluster_radius: 0.05}
+    screen: {seed: "${start.seed}"}
+    cmaes_bipop: {seed: "${start.seed}", restarts: 6, bipop: true, max_simulations: 10000}
     cmaes: {seed: "${start.seed}"}
     de: {seed: "${start.seed}", popsize: 10, maxiter: 60}
     dual_annealing: {seed: "${start.seed}", max_simulations: 800}

@@ -15,7 +15,7 @@ entry whose best-so-far psi is within that band. The script writes
   over seeds with the quartile band, one panel per system and concept.
 
 Usage:
-    python experiments/optimizers/analyze.py <sweep dir> [--out experiments/optimizers] [--rtol 1e-3]
+    python experiments/optimizers/analyze.py <sweep dir> [<sweep dir> ...] [--out experiments/optimizers] [--rtol 1e-3]
 """
 
 from __future__ import annotations
@@ -32,17 +32,26 @@ from tsopt.studies.plots import plt, save
 
 CONCEPTS = ("controller", "structural", "global")
 #: optimizers in the order of the table: deterministic first, then stochastic
-ORDER = ("lbfgsb", "slsqp", "trust_constr", "newton", "multistart", "cmaes", "de", "dual_annealing")
+ORDER = ("lbfgsb", "slsqp", "trust_constr", "newton", "multistart", "multistart_clustered", "screen", "cmaes",
+         "cmaes_bipop", "de", "dual_annealing")
 #: one colour per optimizer (matplotlib's tab10), the same in every panel
 COLOR = {name: f"C{i}" for i, name in enumerate(ORDER)}
 KIND = {"lbfgsb": "deterministic", "slsqp": "deterministic", "trust_constr": "deterministic",
-        "newton": "deterministic", "multistart": "deterministic, multi-start", "cmaes": "stochastic",
-        "de": "stochastic", "dual_annealing": "stochastic"}
+        "newton": "deterministic", "multistart": "deterministic, multi-start",
+        "multistart_clustered": "deterministic, multi-start", "screen": "screen + polish", "cmaes": "stochastic",
+        "cmaes_bipop": "stochastic, restarts", "de": "stochastic", "dual_annealing": "stochastic"}
 
 
-def load_runs(root: Path) -> tuple[list[dict], dict]:
-    """Every run of the sweep (one record per concept and optimizer of each job) and the
+def load_runs(root: Path | list[Path]) -> tuple[list[dict], dict]:
+    """Every run of the sweep(s) (one record per concept and optimizer of each job) and the
     reference designs a system's report supplies (closed-form optima), per system."""
+    if isinstance(root, list):
+        runs, references = [], {}
+        for r in root:
+            more, refs = load_runs(r)
+            runs += more
+            references.update(refs)
+        return runs, references
     runs, references = [], {}
     files = sorted(root.rglob("results.json"))
     if not files:
@@ -204,7 +213,8 @@ def figure(runs: list[dict], summary: dict, out: Path) -> Path:
                 c = np.array(curves)
                 q1, med, q3 = np.percentile(c, [25, 50, 75], axis=0)
                 color = COLOR.get(opt, "k")
-                style = "-" if KIND.get(opt, "").startswith("deterministic") else "--"
+                kind = KIND.get(opt, "")
+                style = "-" if kind.startswith("deterministic") else "-." if kind.startswith("screen") else "--"
                 ax.plot(grid, med, style, color=color, label=opt, lw=1.4)
                 ax.fill_between(grid, q1, q3, color=color, alpha=0.15, lw=0)
             ax.axhline(rtol, color="k", lw=0.8, ls=":")
@@ -221,7 +231,7 @@ def figure(runs: list[dict], summary: dict, out: Path) -> Path:
             by_label.setdefault(label, h)
     labels = sorted(by_label, key=lambda o: ORDER.index(o) if o in ORDER else 99)
     handles = [by_label[label] for label in labels]
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), frameon=False)
     fig.suptitle(f"Best psi against simulations: median over seeds, quartile band; dotted: success band ({rtol:g})",
                  fontsize=10)
     fig.tight_layout(rect=(0, 0.05, 1, 0.96))
@@ -232,7 +242,8 @@ def figure(runs: list[dict], summary: dict, out: Path) -> Path:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("sweep", type=Path, help="the sweep directory of tsopt -m experiment=optimizer_study")
+    ap.add_argument("sweep", type=Path, nargs="+",
+                    help="sweep directories of tsopt -m experiment=optimizer_study (psi* is the lowest of them all)")
     ap.add_argument("--out", type=Path, default=Path("experiments/optimizers"))
     ap.add_argument("--rtol", type=float, default=1e-3, help="success band, relative to psi*")
     args = ap.parse_args(argv)

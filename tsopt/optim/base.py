@@ -87,7 +87,7 @@ class AbstractOptimizer(abc.ABC):
     #: the optimizer uses gradients (it minimizes the problem's gradient_criterion)
     uses_gradients: bool = False
 
-    def _record(self, problem, x, psi, psi0, t0, stop, history, seed=None) -> OptimizationResult:
+    def _record(self, problem, x, psi, psi0, t0, stop, history, seed=None, runs=()) -> OptimizationResult:
         """The run's record, built in one place so that every optimizer reports the same fields
         the same way (counters from the problem, ``x`` clipped into the box, feasibility judged
         by one rule)."""
@@ -105,4 +105,5 @@ class AbstractOptimizer(abc.ABC):
             feasible=_feasible(x, float(psi), problem), history=history, n_failed=problem.n_failed,
             failure_reasons=dict(problem.failure_reasons), seed=seed, max_violation=problem.constraints.violation(x),
             n_hessp=problem.n_hessp, paths=problem.paths(), every_evaluation_failed=bool(every_failed),
+            runs=list(runs),
         )

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import final
 
-import cma
 import numpy as np
 from scipy.optimize import differential_evolution, dual_annealing
 
@@ -33,6 +32,11 @@ log = logging.getLogger("tsopt")
 
 
 # -- CMA-ES ----------------------------------------------------------------------------------------
+
+def _pycma_default_popsize(dim: int) -> int:
+    """pycma's default population, ``4 + int(3 ln h)`` (its option ``popsize``)."""
+    return 4 + int(3 * math.log(dim))
+
 
 def _pycma_bytes(popsize: int, dim: int) -> int:
     """What pycma holds for a population of ``popsize`` members of ``dim`` variables over one
@@ -83,8 +87,28 @@ class CMAES(AbstractOptimizer):
             memory is refused when the run begins, before pycma allocates it.
         maxiter: generations. tolfun, tolx: pycma's stop tolerances.
         seed: random seed (>= 1); the same seed gives the same run.
-        max_simulations: stop after this many simulations (``None``: no limit).
+        max_simulations: all simulations of the run, restarts included (``None``: no limit); a
+            generation that would exceed it is not asked.
         checkpoint_every: generations between ``checkpoint`` calls of :meth:`minimize`.
+        restarts: restarts after the first run stops (pycma's ``restarts``); each restart is a
+            fresh strategy from a uniformly drawn start in the box (``restart_from="random"``,
+            drawn from the run's own generator) or from the run's start (``"start"``, pycma's
+            ``fmin`` default).
+        bipop: how the restarts' populations are chosen, as pycma's ``fmin`` does it. ``False``
+            (IPOP-CMA-ES, Auger and Hansen 2005): the population of restart ``i`` is
+            ``popsize0 * incpopsize**i``. ``True`` (BIPOP-CMA-ES, Hansen 2009): a restart is
+            "large" (population ``popsize0 * incpopsize**j`` for the ``j``-th large one, sigma0,
+            ``maxiter``) unless the evaluations of the small runs so far are fewer than those of
+            the large ones; then it is "small": sigma ``sigma0 * 0.01**U``, population
+            ``int(popsize0 * (incpopsize**j)**(U'**2))`` and at most ``0.5 * (evaluations of the
+            large runs) / population`` generations (``U``, ``U'`` uniform in [0, 1]). As in
+            pycma, ``restarts`` counts the large restarts only; the small ones come between them.
+        incpopsize: the population factor per (large) restart.
+        restart_from: ``random`` or ``start`` (see ``restarts``).
+
+    Every generation of every restart is one batched solve (the ask / tell form of :meth:`begin`,
+    so restarting runs advance in lockstep too); the record's ``runs`` lists each restart's
+    population, sigma0, generations, evaluations, best psi and stop reason.
     """
 
     name = "cmaes"
@@ -93,7 +117,8 @@ class CMAES(AbstractOptimizer):
     def __init__(
         self, sigma0: float = 0.25, popsize: int | None = None, maxiter: int = 150,
         tolfun: float = 1e-9, tolx: float = 1e-6, seed: int = 1, max_simulations: int | None = None,
-        checkpoint_every: int = 10,
+        checkpoint_every: int = 10, restarts: int = 0, bipop: bool = False, incpopsize: float = 2.0,
+        restart_from: str = "random",
     ) -> None:
         if not 0 < float(sigma0) <= 1:
             raise ValueError(f"cmaes.sigma0={sigma0} must be in (0, 1] (scaled units)")
@@ -107,6 +132,15 @@ class CMAES(AbstractOptimizer):
         self.seed = positive_int("cmaes", "seed", seed)
         self.max_simulations = None if max_simulations is None else positive_int("cmaes", "max_simulations", max_simulations)
         self.checkpoint_every = positive_int("cmaes", "checkpoint_every", checkpoint_every)
+        if int(restarts) != restarts or restarts < 0:
+            raise ValueError(f"cmaes.restarts={restarts} must be an integer >= 0")
+        self.restarts, self.bipop = int(restarts), bool(bipop)
+        if not float(incpopsize) >= 1:
+            raise ValueError(f"cmaes.incpopsize={incpopsize} must be >= 1 (the population factor per restart)")
+        self.incpopsize = float(incpopsize)
+        if restart_from not in ("random", "start"):
+            raise ValueError(f"cmaes.restart_from='{restart_from}' is unknown; allowed: ['random', 'start']")
+        self.restart_from = restart_from
 
     def begin(self, problem: DesignProblem, x0: np.ndarray | None = None) -> CMAESRun:
         """Start a run (ask / tell / stop / result)."""
@@ -122,43 +156,65 @@ class CMAES(AbstractOptimizer):
 
 @final
 class CMAESRun:
-    """One CMA-ES run in ask / tell form (see :class:`CMAES`)."""
+    """One CMA-ES run in ask / tell form (see :class:`CMAES`), its restarts included."""
 
     def __init__(self, opt: CMAES, problem: DesignProblem, x0=None) -> None:
         self.opt, self.problem = opt, problem
-        if opt.popsize is not None:  # pycma's default 4 + 3 ln h is small
-            check_generation_memory("cmaes.popsize", opt.popsize, opt.popsize, problem,
-                                    _pycma_bytes(opt.popsize, problem.dim))
+        popsize0 = opt.popsize or _pycma_default_popsize(problem.dim)
+        largest = int(popsize0 * opt.incpopsize**opt.restarts)  # the last IPOP / large BIPOP restart's
+        if opt.popsize is not None or opt.restarts:  # pycma's default 4 + 3 ln h is small
+            key, value = ("cmaes.popsize", opt.popsize) if not opt.restarts else ("cmaes.restarts", opt.restarts)
+            check_generation_memory(key, value, largest, problem, _pycma_bytes(largest, problem.dim))
         self.x0 = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
         # pycma draws from opts["randn"]; by default numpy's global generator, which runs in
         # lockstep would share. Each run owns a RandomState seeded with its seed instead: runs
         # advanced together draw what they would draw alone, and a checkpoint needs only the
         # fitness values told so far (the strategy is rebuilt by replaying them, see state_dict).
+        # The restarts' draws (BIPOP's U, a random start) come from it too.
         self.random = np.random.RandomState(opt.seed)
-        opts = {
-            "bounds": [0.0, 1.0], "randn": self.random.randn, "maxiter": opt.maxiter,
-            "tolfun": opt.tolfun, "tolx": opt.tolx, "verbose": -9, "verb_disp": 0, "verb_log": 0,
-        }
-        if opt.popsize:
-            opts["popsize"] = opt.popsize
-        if problem.dim == 1:
-            # pycma 4.6 raises "not yet initialized (dimension needed)" in 1-D whenever it
-            # clips the std to maxstd; an infinite maxstd switches that clipping off.
-            opts["maxstd"] = math.inf
         problem.reset_counters()
-        self.es = cma.CMAEvolutionStrategy(self.x0.tolist(), opt.sigma0, opts)
+        import cma  # ~0.5 s (its scipy.stats and matplotlib): only a CMA-ES run pays it
+
+        self._cma = cma
         self.t0 = time.perf_counter()
         self.psi0: float | None = None
         self.history: list[dict] = []
         self.best, self.xbest = math.inf, self.x0.copy()
         self.fitness: list[list[float]] = []  # per generation, what tell gave pycma
+        self.asked = hashlib.sha256()  # of every population asked, to verify a replay
+        # the evaluations this run asked for (the start's included): the restarts' and the budget's
+        # decisions use this count, not the problem's counters, so that a replay repeats them
+        self.evaluations = 1
+        self.generations = 0
+        # pycma's fmin bookkeeping of the restarts (irun, runs_with_small, small_i, large_i)
+        self.irun, self.runs_with_small, self.small_evals, self.large_evals = 0, 0, [], []
+        self.runs: list[dict] = []  # each finished strategy's record (the first run, then the restarts)
+        self.done = False  # the last strategy stopped and no restart followed
+        self._start_strategy(self.x0, opt.sigma0, opt.popsize, opt.maxiter, "first")
+        self.popsize0, self.maxiter0 = self.es.popsize, opt.maxiter
+
+    def _start_strategy(self, x0: np.ndarray, sigma0: float, popsize: int | None, maxiter: float, kind: str) -> None:
+        """A fresh pycma strategy (the first run or a restart) and its constraint handler."""
+        opt, problem = self.opt, self.problem
+        opts = {
+            "bounds": [0.0, 1.0], "randn": self.random.randn, "maxiter": maxiter,
+            "tolfun": opt.tolfun, "tolx": opt.tolx, "verbose": -9, "verb_disp": 0, "verb_log": 0,
+        }
+        if popsize:
+            opts["popsize"] = popsize
+        if problem.dim == 1:
+            # pycma 4.6 raises "not yet initialized (dimension needed)" in 1-D whenever it
+            # clips the std to maxstd; an infinite maxstd switches that clipping off.
+            opts["maxstd"] = math.inf
+        self.es = self._cma.CMAEvolutionStrategy(np.asarray(x0, dtype=float).tolist(), sigma0, opts)
+        self.kind, self.run_x0, self.run_sigma0, self.run_evals0 = kind, np.array(x0, dtype=float), sigma0, self.evaluations
+        self.run_best, self.run_generations = math.inf, 0
         # constraints: pycma's augmented Lagrangian turns (psi, g) into the fitness it is told;
         # psi of the population is evaluated in one batch first, the AL looks it up per member
         self._psi_of: dict[bytes, float] = {}
-        self.al = (cma.ConstrainedFitnessAL(lambda x: self._psi_of[np.asarray(x, dtype=float).tobytes()],
-                                            problem.constraints.pycma_g, archives=False, logging=0)
+        self.al = (self._cma.ConstrainedFitnessAL(lambda x: self._psi_of[np.asarray(x, dtype=float).tobytes()],
+                                                  problem.constraints.pycma_g, archives=False, logging=0)
                    if len(problem.constraints) else None)
-        self.asked = hashlib.sha256()  # of every population asked, to verify a replay
 
     def ask(self) -> np.ndarray:
         X = np.array(self.es.ask())
@@ -169,6 +225,11 @@ class CMAESRun:
         f = [float(v) for v in psi]
         self.es.tell(list(X), f)
         self.fitness.append(f)
+        self.evaluations += len(f)
+        self.generations += 1
+        self.run_generations += 1
+        if self.al is None:
+            self.run_best = min(self.run_best, min(f))
 
     def tell(self, X: np.ndarray, psi: np.ndarray) -> None:
         if self.al is None:
@@ -182,17 +243,18 @@ class CMAESRun:
                 self.al.update(self.es)
             # the best-so-far is the best *feasible* design (the AL fitness changes over time)
             candidates = [i for i in range(len(psi)) if self.problem.constraints.violation(X[i]) <= VIOLATION_TOL]
+            self.run_best = min([self.run_best, *(float(psi[i]) for i in candidates)])
         for i in candidates:
             if psi[i] < self.best:
                 self.best, self.xbest = float(psi[i]), np.array(X[i])
-        gen = self.es.countiter
-        entry = {"iteration": gen, "n_simulations": self.problem.n_simulations, "psi_best": finite(self.best),
+        entry = {"iteration": self.generations, "n_simulations": self.problem.n_simulations, "psi_best": finite(self.best),
                  "elapsed_s": round(time.perf_counter() - self.t0, 3)}
         self.history.append(entry)
         self.problem.notify(self.opt.name, entry)
+        restart = f" run {self.irun} ({self.kind}, popsize {self.es.popsize})" if self.opt.restarts else ""
         log.info(
-            "[%s cmaes] gen %3d  sims %4d  best psi %.10g  sigma %.2e  (%.1f s)", self.problem.name, gen,
-            self.problem.n_simulations, self.best, self.es.sigma, time.perf_counter() - self.t0,
+            "[%s cmaes]%s gen %3d  sims %4d  best psi %.10g  sigma %.2e  (%.1f s)", self.problem.name, restart,
+            self.generations, self.problem.n_simulations, self.best, self.es.sigma, time.perf_counter() - self.t0,
         )
 
     def start_value(self, psi0: float) -> None:
@@ -208,7 +270,8 @@ class CMAESRun:
     def state_dict(self) -> dict:
         """Everything needed to continue this run bit for bit, as plain data (JSON-able): the
         fitness values told to pycma per generation (the strategy is rebuilt from the seed by
-        replaying them, so no pickled object is ever loaded) and a digest of what it asked."""
+        replaying them, restarts included, so no pickled object is ever loaded) and a digest of
+        what it asked."""
         return {"seed": self.opt.seed, "fitness": [list(f) for f in self.fitness],
                 "asked_sha256": self.asked.hexdigest(), "psi0": self.psi0, "history": list(self.history),
                 "best": self.best, "xbest": self.xbest.tolist(), "counters": self.problem.counters(),
@@ -217,7 +280,7 @@ class CMAESRun:
     def load_state_dict(self, state: dict) -> None:
         """Continue from :meth:`state_dict` (on a run just begun with the same optimizer settings
         and problem): replays the told fitness values through ask / tell without simulating."""
-        if self.es.countiter != 0:
+        if self.generations != 0:
             raise ValueError("load_state_dict needs a run that has not started (begin() a new one)")
         if self.al is not None:
             raise ValueError("a constrained CMA-ES run cannot be resumed (the augmented Lagrangian's coefficients "
@@ -225,7 +288,7 @@ class CMAESRun:
         if state.get("seed") != self.opt.seed:
             raise ValueError(f"CMA-ES checkpoint of seed {state.get('seed')} given to a run of seed {self.opt.seed}")
         for f in state["fitness"]:
-            self.es.stop()  # as the driver does before every ask
+            self.stop()  # as the driver does before every ask (it restarts where a run ended)
             self._tell(self.ask(), f)
         if self.asked.hexdigest() != state["asked_sha256"]:
             raise ValueError("the CMA-ES checkpoint does not replay to the populations it was taken from "
@@ -235,15 +298,73 @@ class CMAESRun:
         self.problem.load_counters(state["counters"])
         self.t0 = time.perf_counter() - state["elapsed"]
 
+    def _finish_strategy(self, stop: dict) -> None:
+        """Record the strategy that just stopped (pycma's fmin bookkeeping after a run)."""
+        evals = self.evaluations - self.run_evals0
+        if self.opt.bipop:
+            (self.small_evals if self.kind in ("first", "small") else self.large_evals).append(evals)
+        self.runs.append({
+            "run": self.irun, "kind": self.kind, "popsize": int(self.es.popsize), "sigma0": self.run_sigma0,
+            "x0": self.run_x0.tolist(), "generations": self.run_generations, "evaluations": evals,
+            "psi_best": finite(self.run_best), "stop_reason": ", ".join(f"{k}={v}" for k, v in stop.items()),
+        })
+        self.irun += 1
+
+    def _restart(self) -> bool:
+        """Start the next restart where pycma's fmin would (``False``: the restarts are spent, or
+        the budget would not hold one generation of it)."""
+        opt = self.opt
+        if self.irun - self.runs_with_small > opt.restarts:
+            return False
+        sigma, maxiter = opt.sigma0, self.maxiter0
+        if opt.bipop and sum(self.small_evals) < max(1, sum(self.large_evals)):
+            self.runs_with_small += 1
+            kind = "small"
+            sigma = opt.sigma0 * 0.01 ** self.random.uniform()
+            multiplier = opt.incpopsize ** (self.irun - self.runs_with_small)
+            popsize = int(self.popsize0 * multiplier ** (self.random.uniform() ** 2))
+            maxiter = min(self.maxiter0, 0.5 * sum(self.large_evals) / popsize)
+        else:
+            kind = "large" if opt.bipop else "ipop"
+            popsize = int(self.popsize0 * opt.incpopsize ** (self.irun - self.runs_with_small))
+        popsize = max(2, popsize)
+        ms = opt.max_simulations
+        if ms is not None and self.evaluations + popsize > ms:
+            return False
+        x0 = self.random.uniform(0.0, 1.0, self.problem.dim) if opt.restart_from == "random" else self.x0
+        self._start_strategy(x0, sigma, popsize, maxiter, kind)
+        log.info("[%s cmaes] restart %d (%s): popsize %d, sigma0 %.3g, at most %.4g generations, from %s",
+                 self.problem.name, self.irun, kind, popsize, sigma, maxiter, np.array2string(x0, precision=3))
+        return True
+
     def stop(self) -> dict:
+        """pycma's stop conditions of the running strategy, after restarting it where it stopped
+        and restarts remain (so ``{}`` while the run goes on); ``max_simulations`` where the next
+        generation would exceed the budget."""
         st = dict(self.es.stop())
+        if st and not self.done:
+            self._finish_strategy(st)
+            if self._restart():
+                st = dict(self.es.stop())
+            else:
+                self.done = True
         ms = self.opt.max_simulations
-        if ms is not None and self.problem.n_simulations >= ms:
+        if ms is not None and self.evaluations + self.es.popsize > ms:
             st["max_simulations"] = ms
         return st
 
     def result(self) -> OptimizationResult:
-        stop = ", ".join(f"{k}={v}" for k, v in self.stop().items()) or "not stopped"
+        st = self.stop()
+        stop = ", ".join(f"{k}={v}" for k, v in st.items()) or "not stopped"
+        if not self.done:  # stopped by the budget (or not at all): the running strategy's record
+            self._finish_strategy(st)
+            self.done = True
+        if self.opt.restarts:
+            kinds = [r["kind"] for r in self.runs]
+            counts = ", ".join(f"{kinds.count(k)} {k}" for k in ("first", "ipop", "large", "small") if k in kinds)
+            best_run = min(self.runs, key=lambda r: math.inf if r["psi_best"] is None else r["psi_best"])["run"]
+            stop = (f"{len(self.runs)} CMA-ES runs ({'BIPOP' if self.opt.bipop else 'IPOP'}, restarts={self.opt.restarts}: "
+                    f"{counts}; best from run {best_run}); the last stopped on {stop}")
         if self.al is not None:
             # the augmented Lagrangian's mean is its answer (pycma advises xfavorite): an equality
             # constraint is met in the limit, rarely by a sampled member to 1e-6; evaluate it
@@ -254,7 +375,8 @@ class CMAESRun:
             if not math.isfinite(self.best) or (cs.violation(xf) <= VIOLATION_TOL and psi_f < self.best):
                 self.best, self.xbest = psi_f, xf
         return self.opt._record(
-            self.problem, self.xbest, self.best, self.psi0, self.t0, stop, self.history, seed=self.opt.seed
+            self.problem, self.xbest, self.best, self.psi0, self.t0, stop, self.history, seed=self.opt.seed,
+            runs=self.runs if self.opt.restarts else [],
         )
 
 

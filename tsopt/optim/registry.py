@@ -8,6 +8,7 @@ was imported). A key is the optimizer's ``name``, which its records and history 
 from __future__ import annotations
 
 from tsopt.optim.base import AbstractOptimizer
+from tsopt.optim.batched import Screen
 from tsopt.optim.multicriteria import Lexicographic
 from tsopt.optim.population import CMAES, DifferentialEvolution, DualAnnealing
 from tsopt.optim.scipy_family import LBFGSB, SLSQP, MultiStartLBFGSB, TrustConstr, TrustNewton
@@ -15,6 +16,7 @@ from tsopt.optim.scipy_family import LBFGSB, SLSQP, MultiStartLBFGSB, TrustConst
 OPTIMIZERS: dict[str, type[AbstractOptimizer]] = {
     "lbfgsb": LBFGSB,
     "multistart": MultiStartLBFGSB,
+    "screen": Screen,
     "slsqp": SLSQP,
     "trust_constr": TrustConstr,
     "cmaes": CMAES,

@@ -35,6 +35,11 @@ class OptimizationResult:
             ``stop_reason`` starts with "every evaluation failed" and the commonest reasons.
         psi_tight_failure, psi_initial_tight_failure: why the tight re-evaluation failed where
             ``psi_tight`` / ``psi_initial_tight`` is None after one was attempted (``""`` otherwise).
+        runs: the searches inside this run, each a plain record: every strategy of a CMA-ES run
+            with restarts (kind, popsize, sigma0, start, generations, evaluations, best psi, stop
+            reason), every start of a multi-start or screen-then-polish run (start, end point,
+            psi, evaluations, how it ended: converged, budget, or dropped in the basin of
+            another). Empty for a single search.
         paths: what the run's solves ran, each path (backend, kernel, tangents, method, gradient,
             tolerances; :class:`tsopt.integrate.SolvePath`) with its number of solves.
     """
@@ -65,6 +70,7 @@ class OptimizationResult:
     every_evaluation_failed: bool = False
     psi_tight_failure: str = ""
     psi_initial_tight_failure: str = ""
+    runs: list[dict] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         def clean(v):

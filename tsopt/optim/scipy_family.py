@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 import time
 import warnings
 from collections.abc import Callable, Mapping
@@ -20,7 +19,7 @@ from dataclasses import dataclass
 from typing import final
 
 import numpy as np
-from scipy.optimize import BFGS, Bounds, NonlinearConstraint, OptimizeResult, minimize
+from scipy.optimize import BFGS, Bounds, NonlinearConstraint, minimize
 
 from tsopt.optim.base import AbstractOptimizer, BudgetSpent, bounds_only, finite, positive_int
 from tsopt.optim.constraints import VIOLATION_TOL, ConstraintSet
@@ -468,126 +467,91 @@ class TrustNewton(AbstractOptimizer):
 
 @final
 class MultiStartLBFGSB(AbstractOptimizer):
-    """L-BFGS-B from several starts whose evaluations are simulated as one batch.
+    """L-BFGS-B (or SLSQP) from many starts whose evaluations are simulated as one batch.
 
-    One L-BFGS-B (scipy) per start runs in its own thread; each asks for psi and its gradient at
-    its own point and waits. When every live start has asked, their points are simulated in one
-    batched solve with sensitivities (:meth:`DesignProblem.evaluate_with_grad`) and the answers
-    are handed back, so a round of ``k`` starts costs about one solve of a batch of ``k``
-    (the compiled backend spreads the members over the cores). The threads only wait on each
-    other: scipy's loop is Python, the solve runs in the coordinating thread. Each start is the
-    same L-BFGS-B as :class:`LBFGSB` would run alone from it.
+    One scipy loop per start runs in its own thread; each asks for psi and its gradient at its own
+    point and waits. When every live start has asked, their points are simulated in one batched
+    solve with sensitivities (:meth:`DesignProblem.evaluate_with_grad`) and the answers are handed
+    back, so a round of ``k`` starts costs about one solve of a batch of ``k`` (the compiled backend
+    spreads the members over the cores); see :func:`tsopt.optim.batched.polish_batched`. Each start
+    is the same L-BFGS-B as :class:`LBFGSB` would run alone from it, until it is dropped.
 
     Args:
-        n_starts: number of starts: the nominal design (or ``x0``) and ``n_starts - 1`` points of a
-            scrambled Latin hypercube in the unit box (``scipy.stats.qmc``, seeded).
-        seed: the hypercube's seed.
+        n_starts: number of starts: the nominal design (or ``x0``) and ``n_starts - 1`` points of
+            ``sampler`` in the unit box.
+        sampler: ``lhs`` (a scrambled Latin hypercube, ``scipy.stats.qmc``), ``sobol`` (a scrambled
+            Sobol sequence) or ``random`` (uniform), each seeded by ``seed``.
+        method: ``L-BFGS-B`` or ``SLSQP`` (the latter stops on ``ftol``).
+        cluster_radius: starts that run into a basin already found are dropped after the round in
+            which that shows: a live start whose best point lies within this distance (scaled
+            units) of a converged start's minimum with no higher psi, or of a better live start's
+            point (``0``: none is dropped).
+        max_simulations: solves of the whole run (``None``: no limit); a round that would exceed it
+            is not solved and its starts stop.
         maxiter, maxfun, ftol, gtol: per start, as :class:`LBFGSB`.
+
+    The record's ``runs`` lists every start (its start and best point, psi, evaluations and status
+    ``converged``, ``stopped``, ``maxfun``, ``dropped`` or ``budget``); ``stop_reason`` counts them
+    and the distinct minima the converged starts found.
     """
 
     name = "multistart"
     uses_gradients = True
+    SAMPLERS = ("lhs", "sobol", "random")
 
     def __init__(self, n_starts: int = 8, seed: int = 1, maxiter: int = 100, ftol: float = 1e-9, gtol: float = 1e-6,
-                 maxfun: int = 150) -> None:
+                 maxfun: int = 150, sampler: str = "lhs", method: str = "L-BFGS-B", cluster_radius: float = 0.0,
+                 max_simulations: int | None = None) -> None:
+        from tsopt.optim.batched import LOCAL_METHODS
+
         self.n_starts = positive_int("multistart", "n_starts", n_starts)
         self.seed = positive_int("multistart", "seed", seed)
         self.maxiter = positive_int("multistart", "maxiter", maxiter)
         self.maxfun = positive_int("multistart", "maxfun", maxfun)
         self.ftol, self.gtol = float(ftol), float(gtol)
+        if sampler not in self.SAMPLERS:
+            raise ValueError(f"multistart.sampler='{sampler}' is unknown; allowed: {list(self.SAMPLERS)}")
+        if method not in LOCAL_METHODS:
+            raise ValueError(f"multistart.method='{method}' is unknown; allowed: {list(LOCAL_METHODS)}")
+        self.sampler, self.method = sampler, method
+        if not 0 <= float(cluster_radius) < 1:
+            raise ValueError(f"multistart.cluster_radius={cluster_radius} must be in [0, 1) (scaled units)")
+        self.cluster_radius = float(cluster_radius)
+        self.max_simulations = None if max_simulations is None else positive_int("multistart", "max_simulations", max_simulations)
+        if self.max_simulations is not None and self.max_simulations < self.n_starts:
+            raise ValueError(f"multistart.max_simulations={max_simulations} cannot hold one round of the "
+                             f"n_starts={self.n_starts} starts")
 
     def starts(self, problem: DesignProblem, x0=None) -> np.ndarray:
-        """``(n_starts, h)``: the nominal design first, then the hypercube's points."""
-        first = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
-        from scipy.stats import qmc  # scipy.stats costs ~0.4 s to import: only a multi-start run pays it
+        """``(n_starts, h)``: the nominal design first, then the sampler's points."""
+        from tsopt.optim.batched import sobol_points
 
-        rest = qmc.LatinHypercube(d=problem.dim, seed=self.seed).random(self.n_starts - 1) if self.n_starts > 1 else []
-        return np.vstack([first[None], np.asarray(rest, dtype=float).reshape(-1, problem.dim)])
+        first = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
+        n, d = self.n_starts - 1, problem.dim
+        if n == 0:
+            rest = np.empty((0, d))
+        elif self.sampler == "lhs":
+            from scipy.stats import qmc  # scipy.stats costs ~0.4 s to import: only a multi-start run pays it
+
+            rest = qmc.LatinHypercube(d=d, seed=self.seed).random(n)
+        elif self.sampler == "sobol":
+            rest = sobol_points(d, n, self.seed)
+        else:
+            rest = np.random.default_rng(self.seed).uniform(0.0, 1.0, (n, d))
+        return np.vstack([first[None], np.asarray(rest, dtype=float).reshape(-1, d)])
 
     def minimize(self, problem, x0=None, checkpoint=None, resume=None):
+        from tsopt.optim.batched import polish_batched
+
         bounds_only(self, problem)
         if resume is not None:
             raise ValueError("multistart: scipy cannot restore its L-BFGS-B states; start the run afresh")
         X0 = self.starts(problem, x0)
-        k = len(X0)
         problem.reset_counters()
         t0 = time.perf_counter()
-        cv = threading.Condition()
-        asked: dict[int, np.ndarray] = {}
-        answers: dict[int, tuple[float, np.ndarray]] = {}
-        finished: dict[int, object] = {}
-        best = {"psi": math.inf, "x": X0[0].copy(), "start": 0}
-        history: list[dict] = []
-        options = {"maxiter": self.maxiter, **_lbfgsb_options(self.ftol, self.gtol, self.maxfun)}
-
-        asks = [0] * k  # value+gradient evaluations per start: maxfun is a hard budget, as for LBFGSB
-
-        def make_fun(i):
-            def fun(u):
-                if asks[i] >= self.maxfun:
-                    raise BudgetSpent()  # scipy checks maxfun only between iterations, and overshoots it
-                asks[i] += 1
-                with cv:
-                    asked[i] = np.array(u, dtype=float)
-                    cv.notify_all()
-                    cv.wait_for(lambda: i in answers)
-                    return answers.pop(i)
-            return fun
-
-        def work(i):
-            try:
-                out = minimize(make_fun(i), X0[i], jac=True, method="L-BFGS-B", bounds=problem.space.unit_bounds(),
-                               options=options)
-            except BudgetSpent:
-                out = OptimizeResult(success=False, message=f"budget reached (maxfun={self.maxfun})")
-            except BaseException as err:  # handed to the coordinator, which re-raises it
-                out = err
-            with cv:
-                finished[i] = out
-                cv.notify_all()
-
-        threads = [threading.Thread(target=work, args=(i,), daemon=True, name=f"multistart-{i}") for i in range(k)]
-        for th in threads:
-            th.start()
-        psi0 = None
-        rounds = 0
-        while True:
-            with cv:
-                cv.wait_for(lambda: len(asked) + len(finished) == k)
-                if len(finished) == k:
-                    break
-                batch = dict(asked)
-                asked.clear()
-            ids = sorted(batch)
-            U = np.stack([batch[i] for i in ids])
-            ev = problem.evaluate_with_grad(U)
-            reply = {}
-            for j, i in enumerate(ids):
-                if ev.failed[j]:
-                    reply[i] = (problem.failure_penalty, np.zeros(problem.dim))
-                    continue
-                reply[i] = (float(ev.psi[j]), np.asarray(ev.grad[j], dtype=float))
-                if reply[i][0] < best["psi"]:
-                    best.update(psi=reply[i][0], x=U[j].copy(), start=i)
-            if psi0 is None and 0 in reply:
-                psi0 = reply[0][0]
-            rounds += 1
-            entry = {"iteration": rounds, "n_simulations": problem.n_simulations, "psi_best": finite(best["psi"]),
-                     "elapsed_s": round(time.perf_counter() - t0, 3)}
-            history.append(entry)
-            problem.notify(self.name, entry)
-            log.info("[%s multistart] round %3d  %d of %d starts asked  sims %4d  best psi %.10g (start %d)  (%.1f s)",
-                     problem.name, rounds, len(ids), k, problem.n_simulations, best["psi"], best["start"],
-                     time.perf_counter() - t0)
-            with cv:
-                answers.update(reply)
-                cv.notify_all()
-        for th in threads:
-            th.join()
-        errors = [v for v in finished.values() if isinstance(v, BaseException)]
-        if errors:
-            raise errors[0]
-        converged = sum(bool(finished[i].success) for i in range(k))
-        stop = (f"{converged} of {k} starts converged in {rounds} batched rounds; best from start {best['start']}: "
-                f"{finished[best['start']].message}")
-        return self._record(problem, best["x"], best["psi"], psi0, t0, stop, history, seed=self.seed)
+        out = polish_batched(problem, X0, name=self.name, method=self.method, maxiter=self.maxiter, ftol=self.ftol,
+                             gtol=self.gtol, maxfun=self.maxfun, cluster_radius=self.cluster_radius,
+                             max_simulations=self.max_simulations, t0=t0)
+        best = out.starts[out.start]
+        stop = f"{out.summary()}: {best['message']}"
+        return self._record(problem, out.x, out.psi, out.psi0, t0, stop, out.history, seed=self.seed, runs=out.starts)
