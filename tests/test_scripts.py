@@ -307,3 +307,23 @@ def test_compile_time_tiny(tmp_path, capsys):
     assert json.loads((tmp_path / "r.json").read_text())[0]["mode"] == "values"
     with pytest.raises(SystemExit):
         script.main(["--against", "no-such-revision", "--repeats", "1"])
+
+
+def test_pendulum_exhaustive_tiny(tmp_path, capsys):
+    script = load("experiments/pendulum/exhaustive.py")
+    rows = script.main(["--n", "5", "5", "6", "--out", str(tmp_path)])
+    assert [r["concept"] for r in rows] == ["controller", "structural", "global"]
+    assert [r["designs"] for r in rows] == [6, 25, 150]
+    # the controller and structural optima of this model (experiments/pendulum/README.md), from a 6-point
+    # and a 25-point grid: one basin each
+    assert rows[0]["psi_star"] == pytest.approx(1.204124, rel=1e-5)
+    assert rows[0]["minima"][0]["params"]["k"] == pytest.approx(-1.347, abs=2e-3)
+    assert rows[1]["psi_star"] == pytest.approx(0.838637, rel=1e-5)
+    md = (tmp_path / "exhaustive.md").read_text()
+    assert "--n 5 5 6" in md and "| global | 5 x 5 x 6 (c, d, k) | 150" in md
+    assert json.loads((tmp_path / "exhaustive.json").read_text())[2]["grid"] == [5, 5, 6]
+    # grid minima: a plateau of failed designs is no minimum; a bowl's lowest point is
+    psi = np.array([[3.0, 2.0, 3.0], [2.0, 1.0, 2.0], [1e10, 1e10, 1e10], [1e10, 1e10, 1e10]])
+    assert script.grid_minima(psi, 1e10).tolist() == [[1, 1]]
+    with pytest.raises(SystemExit, match="at least 3"):
+        script.main(["--n", "2", "5", "5", "--out", str(tmp_path)])

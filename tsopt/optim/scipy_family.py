@@ -499,8 +499,13 @@ class MultiStartLBFGSB(AbstractOptimizer):
     uses_gradients = True
     SAMPLERS = ("lhs", "sobol", "random")
 
-    def __init__(self, n_starts: int = 8, seed: int = 1, maxiter: int = 100, ftol: float = 1e-9, gtol: float = 1e-6,
-                 maxfun: int = 150, sampler: str = "lhs", method: str = "L-BFGS-B", cluster_radius: float = 0.0,
+    # defaults by measurement (experiments/optimizers/README.md, "Global searches"): on the pendulum's
+    # global concept, 20 random starts, Sobol starts with cluster_radius 0.05 found the best basin
+    # 16/20 times from 32 or 64 starts, 18/20 from 128 (median 618, 988, 1434 solves); radius 0.1
+    # saved a third of the solves at 64 starts but is wider than a narrow basin; 64 keeps a round
+    # one batch of 64 where a solve is expensive (the tether)
+    def __init__(self, n_starts: int = 64, seed: int = 1, maxiter: int = 100, ftol: float = 1e-9, gtol: float = 1e-6,
+                 maxfun: int = 150, sampler: str = "sobol", method: str = "L-BFGS-B", cluster_radius: float = 0.05,
                  max_simulations: int | None = None) -> None:
         from tsopt.optim.batched import LOCAL_METHODS
 
