@@ -167,28 +167,40 @@ def test_samplers_differ_and_repeat():
 
 
 def test_clustering_drops_starts_in_found_basins_and_keeps_every_basin():
-    kw = {"n_starts": 128, "sampler": "sobol", "seed": 1, "gtol": 1e-9}
+    # ftol 1e-14: the starts stop on L-BFGS-B's gradient test, which marks a found basin (a stop on
+    # ftol, psi's relative decrease, does not: it can come short of the minimum)
+    kw = {"n_starts": 128, "sampler": "sobol", "seed": 1, "gtol": 1e-7, "ftol": 1e-14}
     plain = tsopt.MultiStartLBFGSB(**kw).minimize(wells.problem())
     clustered = tsopt.MultiStartLBFGSB(cluster_radius=0.1, **kw).minimize(wells.problem())
     dropped = [s for s in clustered.runs if s["status"] == "dropped"]
     assert len(dropped) > 32, len(dropped)  # 4 basins: most of 128 starts are duplicates
-    assert all("dropped: within 0.1 of start" in s["message"] for s in dropped)
-    assert clustered.n_simulations < 0.7 * plain.n_simulations, (clustered.n_simulations, plain.n_simulations)
+    assert all("dropped: within 0.1 of start" in s["message"] and "'s minimum" in s["message"] for s in dropped)
+    # a start is dropped only near the end of its descent (within 0.1 of a found minimum), and L-BFGS-B
+    # is quick in a Gaussian well: the saving is small here (1218 of 1247 solves), larger on the
+    # pendulum (experiments/optimizers/README.md)
+    assert clustered.n_simulations < plain.n_simulations, (clustered.n_simulations, plain.n_simulations)
     found = {_known(s["x_best"]) for s in clustered.runs if s["status"] == "converged"}
     assert {0, 1, 2, 3} <= found, found
     assert clustered.psi == pytest.approx(plain.psi, rel=1e-9)
 
 
-def test_a_duplicate_start_is_dropped():
+def test_a_start_in_a_found_basin_is_dropped():
     from tsopt.optim.batched import polish_batched
 
     pr = wells.problem()
-    x = np.array([0.3, 0.6, 0.4])
-    out = polish_batched(pr, np.array([x, x + 0.01, [0.9, 0.1, 0.88]]), name="t", cluster_radius=0.05)
+    m = wells.minima()
+    # start 0 at a minimum stops at once; start 1 walks down the same well and is dropped as it
+    # comes within 0.05 of that minimum; start 2 is in the global well
+    out = polish_batched(pr, np.array([m[1], m[1] + [0.15, 0.0, 0.0], [0.9, 0.1, 0.88]]), name="t",
+                         cluster_radius=0.05, gtol=1e-7, ftol=1e-14)
     status = [s["status"] for s in out.starts]
-    assert status == ["converged", "dropped", "converged"], status
-    assert "start 0's point" in out.starts[1]["message"]
-    assert [_known(m["x"]) for m in out.minima] == [0, 1]  # sorted by psi
+    assert status == ["converged", "dropped", "converged"], [(s["status"], s["message"]) for s in out.starts]
+    assert out.starts[0]["stationary"] and "start 0's minimum" in out.starts[1]["message"]
+    assert [_known(q["x"]) for q in out.minima] == [0, 1]  # sorted by psi
+    # a live start never drops another: two starts side by side both run to the end
+    out = polish_batched(pr, np.array([m[1] + [0.15, 0, 0], m[1] + [0.16, 0, 0]]), name="t", cluster_radius=0.05,
+                         gtol=1e-7, ftol=1e-14)
+    assert "dropped" not in [s["status"] for s in out.starts]
 
 
 def test_multistart_with_slsqp():

@@ -5,6 +5,7 @@
 defaults:
   - /optimizer@benchmark.optimizer_configs.lbfgsb: lbfgsb
   - /optimizer@benchmark.optimizer_configs.cmaes: cmaes
+  - /optimizer@benchmark.optimizer_configs.screen: screen
   - /concept@benchmark.concept_configs.controller: controller
   - /concept@benchmark.concept_configs.structural: structural
   - /concept@benchmark.concept_configs.global: global
@@ -24,6 +25,15 @@ benchmark:
       ftol: 1.0e-7
     cmaes:
       maxiter: 40
+    # issue 23's recommended global search, sized for a design that costs ~0.1 s in a batch
+    # (experiments/tss/README.md: benchmark.optimizers=[screen] benchmark.concepts=[global])
+    screen:
+      n_screen: 511
+      batch: 128
+      n_polish: 4
+      min_distance: 0.2
+      maxfun: 40
+      ftol: 1.0e-7
 solver:
   rtol: 1.0e-10                # as tss_longitudinal: psi's noise below L-BFGS-B's stopping threshold
   atol: 1.0e-8

@@ -93,10 +93,9 @@ def polish_batched(
 
     Args:
         name: the optimizer's name (log lines and history).
-        cluster_radius: a live start whose best point lies within this distance (scaled units) of a
-            converged start's minimum with a psi no higher, or of another live start's best point
-            with a lower psi, is dropped after the round (``0``: none is). Distances are Euclidean
-            in the unit box.
+        cluster_radius: a live start whose best point lies within this distance (scaled units) of the
+            minimum of a start that stopped at a stationary point, with a psi no higher, is dropped
+            after the round (``0``: none is). Distances are Euclidean in the unit box.
         max_simulations: solves of the whole polish (``None``: no limit); a round that would exceed
             it is not solved, and the starts that asked stop with status ``budget``.
         history: entries to extend (the screen's before the polish); t0: the run's clock.
@@ -146,6 +145,7 @@ def polish_batched(
         try:
             out = minimize(make_fun(i), X0[i], jac=True, method=method, bounds=bounds, options=options)
             out.status_name = "converged" if out.success else "stopped"
+            out.stationary = bool(out.success) and _stationary(method, str(out.message))
         except BudgetSpent:
             out = OptimizeResult(success=False, message=f"budget reached (maxfun={maxfun})", status_name="maxfun")
         except _Dropped as err:
@@ -215,7 +215,8 @@ def polish_batched(
         psi_i, x_i = own_best[i]
         starts.append({"start": i, "x0": X0[i].tolist(), "psi_start": finite(first_psi[i]) if first_psi[i] is not None else None,
                        "psi_best": finite(psi_i), "x_best": x_i.tolist(), "evaluations": asks[i],
-                       "status": out.status_name, "message": str(out.message)})
+                       "status": out.status_name, "stationary": bool(getattr(out, "stationary", False)),
+                       "message": str(out.message)})
     conv = [s for s in starts if s["status"] == "converged"]
     minima = []
     if conv:
@@ -228,26 +229,36 @@ def polish_batched(
     return PolishOutcome(best["x"], best["psi"], best["start"], first_psi[0], rounds, history, starts, minima)
 
 
+def _stationary(method: str, message: str) -> bool:
+    """Whether a converged start stopped at a stationary point, so that its basin counts as found.
+    L-BFGS-B also converges when psi fell by less than ``ftol`` relative in an iteration ("RELATIVE
+    REDUCTION OF F"), which on a flat valley happens short of the minimum: on the pendulum's
+    structural concept such a stop at psi 0.84-0.88 (the minimum is 0.8386) made the other 63 of
+    64 starts drop out as they reached it (experiments/optimizers/README.md). Only its projected
+    gradient test marks a found basin; SLSQP's success is its KKT test."""
+    return method != "L-BFGS-B" or "PROJECTED GRADIENT" in message
+
+
 def _drop_clustered(ids, own_best, finished, radius, replies, dropped) -> None:
     """Replace the answers of the asking starts that lie in a found basin by :class:`_Dropped`: a
-    start is dropped where its best point is within ``radius`` of a converged start's minimum with
-    a psi no higher, or of another asking start's best point with a lower psi (ties: the lower
-    index stays). Decided for all asking starts at once, so the lowest of a cluster always stays."""
-    conv = [j for j, out in finished.items() if getattr(out, "status_name", "") == "converged"]
-    anchors = conv + list(ids)
-    P = np.array([own_best[j][1] for j in anchors])
-    F = np.array([own_best[j][0] for j in anchors])
-    is_conv = np.arange(len(anchors)) < len(conv)
-    idx = np.asarray(anchors)
+    start is dropped where its best point is within ``radius`` of the minimum of a start that
+    stopped at a stationary point (:func:`_stationary`) with a psi no higher than its own.
+
+    Only a found minimum drops a start, never another live start: with live starts as anchors
+    too (the lowest of a cluster kept, the others dropped), 63 of 64 starts funnelled into one
+    per basin, and where that one stopped short the basin was lost: the pendulum's structural
+    concept succeeded 16/20 (20/20 with found minima only) and its global concept 16/20."""
+    found = [j for j, out in finished.items() if getattr(out, "stationary", False)]
+    if not found:
+        return
+    P = np.array([own_best[j][1] for j in found])
+    F = np.array([own_best[j][0] for j in found])
     for i in ids:
         psi_i, x_i = own_best[i]
-        close = np.linalg.norm(P - x_i, axis=1) < radius
-        lower = np.where(is_conv, F <= psi_i, (F < psi_i) | ((F == psi_i) & (idx < i)))
-        hit = np.flatnonzero(close & lower & (idx != i))
+        hit = np.flatnonzero((np.linalg.norm(P - x_i, axis=1) < radius) & (F <= psi_i))
         if len(hit):
             j = int(hit[np.argmin(F[hit])])
-            why = (f"dropped: within {radius:g} of start {idx[j]}'s {'minimum' if is_conv[j] else 'point'} "
-                   f"(psi {F[j]:.6g} <= {psi_i:.6g})")
+            why = f"dropped: within {radius:g} of start {found[j]}'s minimum (psi {F[j]:.6g} <= {psi_i:.6g})"
             dropped[i] = why
             replies[i] = _Dropped(why)
 

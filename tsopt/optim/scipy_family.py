@@ -484,8 +484,8 @@ class MultiStartLBFGSB(AbstractOptimizer):
         method: ``L-BFGS-B`` or ``SLSQP`` (the latter stops on ``ftol``).
         cluster_radius: starts that run into a basin already found are dropped after the round in
             which that shows: a live start whose best point lies within this distance (scaled
-            units) of a converged start's minimum with no higher psi, or of a better live start's
-            point (``0``: none is dropped).
+            units) of the minimum of a start that stopped at a stationary point, with no higher
+            psi (``0``: none is dropped).
         max_simulations: solves of the whole run (``None``: no limit); a round that would exceed it
             is not solved and its starts stop.
         maxiter, maxfun, ftol, gtol: per start, as :class:`LBFGSB`.
@@ -499,11 +499,9 @@ class MultiStartLBFGSB(AbstractOptimizer):
     uses_gradients = True
     SAMPLERS = ("lhs", "sobol", "random")
 
-    # defaults by measurement (experiments/optimizers/README.md, "Global searches"): on the pendulum's
-    # global concept, 20 random starts, Sobol starts with cluster_radius 0.05 found the best basin
-    # 16/20 times from 32 or 64 starts, 18/20 from 128 (median 618, 988, 1434 solves); radius 0.1
-    # saved a third of the solves at 64 starts but is wider than a narrow basin; 64 keeps a round
-    # one batch of 64 where a solve is expensive (the tether)
+    # defaults by measurement (experiments/optimizers/README.md, "Global searches"): 64 Sobol starts
+    # and cluster_radius 0.05 reach the pendulum's best global basin from 20/20 random starts; 64
+    # keeps a round one batch of 64 where a solve is expensive (the tether)
     def __init__(self, n_starts: int = 64, seed: int = 1, maxiter: int = 100, ftol: float = 1e-9, gtol: float = 1e-6,
                  maxfun: int = 150, sampler: str = "sobol", method: str = "L-BFGS-B", cluster_radius: float = 0.05,
                  max_simulations: int | None = None) -> None:
