@@ -129,10 +129,12 @@ def test_the_analysis_names_a_directory_without_runs(tmp_path):
 
 
 def test_the_readme_table_is_what_the_analysis_of_the_stored_sweep_gives():
-    """experiments/optimizers/README.md shows the table analyze.py computes from study/ today."""
+    """experiments/optimizers/README.md shows the table analyze.py computes from study/ and
+    global_study/ today."""
     an = _analyze()
-    runs, references = an.load_runs(ROOT / "experiments/optimizers/study")
-    assert len(runs) == 2 * 8 * 10 * 3  # systems x optimizers x seeds x concepts
+    runs, references = an.load_runs([ROOT / "experiments/optimizers/study", ROOT / "experiments/optimizers/global_study"])
+    # systems x optimizers x seeds x concepts: the first study's 8 x 10, issue 23's 3 x 20
+    assert len(runs) == 2 * 8 * 10 * 3 + 2 * 3 * 20 * 3
     body = an.markdown(an.summarize(runs, 1e-3), references).split("\n", 2)[2]
     readme = (ROOT / "experiments/optimizers/README.md").read_text()
     assert body in readme

@@ -327,3 +327,13 @@ def test_pendulum_exhaustive_tiny(tmp_path, capsys):
     assert script.grid_minima(psi, 1e10).tolist() == [[1, 1]]
     with pytest.raises(SystemExit, match="at least 3"):
         script.main(["--n", "2", "5", "5", "--out", str(tmp_path)])
+
+
+def test_multistart_defaults_tiny(capsys):
+    rows = load("experiments/optimizers/multistart_defaults.py").main(
+        ["--n-starts", "4", "--radii", "0", "0.5", "--seeds", "1", "--t-end", "5"])
+    assert [(m["n_starts"], m["cluster_radius"]) for m in rows] == [(4, 0.0), (4, 0.5)]
+    # with a radius as wide as the box, a start is dropped once another found a minimum: fewer solves
+    assert rows[1]["simulations"][0] <= rows[0]["simulations"][0]
+    out = capsys.readouterr().out
+    assert re.search(r"^\| 4 \| 0\.5 \| [01]/1 \| \d+ \(\d+-\d+\) \|", out, flags=re.M), out

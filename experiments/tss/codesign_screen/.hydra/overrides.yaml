@@ -1,0 +1,3 @@
+- experiment=tss_codesign
+- benchmark.optimizers=[screen]
+- benchmark.concepts=[global]
