@@ -89,6 +89,28 @@ def test_success_and_cost_to_success_are_read_from_the_histories():
     assert rows["lbfgsb"]["n_stalled"] == 0
 
 
+def test_the_recommended_default_is_the_most_reliable_then_the_fastest():
+    an = _analyze()
+    runs = []
+    for concept in ("structural", "global"):
+        for seed in (1, 2):
+            runs.append(_record("s", concept, "lbfgsb", seed, 1.0 if concept == "structural" or seed == 1 else 2.0, [(5, 1.0)]))
+            for opt, wall in (("screen", 3.0), ("multistart_clustered", 9.0)):
+                r = _record("s", concept, opt, seed, 1.0, [(50, 1.0)])
+                r["wall_s"] = wall
+                runs.append(r)
+    runs.append(_record("s", "global", "cmaes", 1, 1.0, [(9, 1.0)]))  # not run on every concept: not a candidate
+    summary = an.summarize(runs, 1e-3)
+    rec = an.recommend(summary)
+    # lbfgsb fails one global run (1/2): screen and multistart are 2/2 everywhere; screen's slowest is faster
+    assert rec == {"optimizer": "screen", "lowest_success": "2/2", "where": "s/structural", "slowest_median_wall_s": 3.0}
+    assert "`screen`, lowest success 2/2" in an.markdown(summary, {})
+    for r in runs:
+        if r["optimizer"] == "screen" and r["concept"] == "global" and r["start_seed"] == 2:
+            r["psi_tight"] = 3.0  # one miss: the more reliable multistart wins despite its time
+    assert an.recommend(an.summarize(runs, 1e-3))["optimizer"] == "multistart_clustered"
+
+
 def test_the_sweep_runs_and_its_analysis_reads_it(tmp_path):
     """`tsopt -m experiment=optimizer_study`, narrowed to 2 optimizers x 2 seeds on one concept
     of the tuned mass damper, then experiments/optimizers/analyze.py on its sweep directory."""

@@ -154,6 +154,29 @@ def _psi_cell(q: dict) -> str:
     return f"{q['median']:.5g} ({q['min']:.5g}-{q['max']:.5g})"
 
 
+def recommend(summary: dict) -> dict | None:
+    """The optimizer for a user who does not know whether the problem has one basin: among those
+    run on every system and concept of the summary, the one whose *lowest* success rate over them
+    is highest; ties go to the one whose slowest concept (median wall time of a whole run) is
+    fastest. ``None`` when no optimizer ran on every concept."""
+    pairs = {(r["system"], r["concept"]) for r in summary["rows"]}
+    by_opt: dict[str, list[dict]] = defaultdict(list)
+    for r in summary["rows"]:
+        by_opt[r["optimizer"]].append(r)
+    scored = []
+    for opt, rows in by_opt.items():
+        if {(r["system"], r["concept"]) for r in rows} != pairs:
+            continue
+        worst = min(rows, key=lambda r: r["success_rate"])
+        slowest = max(float(np.median([x["wall_s"] for x in r["runs"]])) for r in rows)
+        scored.append((-worst["success_rate"], slowest, opt, worst))
+    if not scored:
+        return None
+    _, slowest, opt, worst = min(scored)
+    return {"optimizer": opt, "lowest_success": f"{worst['n_success']}/{worst['n_runs']}",
+            "where": f"{worst['system']}/{worst['concept']}", "slowest_median_wall_s": slowest}
+
+
 def markdown(summary: dict, references: dict) -> str:
     rtol = summary["rtol"]
     lines = [
@@ -179,6 +202,12 @@ def markdown(summary: dict, references: dict) -> str:
         for d in ref:
             params = ", ".join(f"{k}={v:.6g}" for k, v in d["params"].items())
             lines.append(f"| {d['concept']} | {d['psi']:.10g} | {params} |")
+    rec = recommend(summary)
+    if rec is not None:
+        lines += ["", f"Recommended where the number of basins is unknown (the highest lowest success rate over "
+                  f"every system and concept, ties to the fastest slowest concept): `{rec['optimizer']}`, "
+                  f"lowest success {rec['lowest_success']} ({rec['where']}), median wall time of a run at most "
+                  f"{rec['slowest_median_wall_s']:.1f} s."]
     return "\n".join(lines) + "\n"
 
 
@@ -252,6 +281,7 @@ def main(argv=None) -> dict:
     runs, references = load_runs(args.sweep)
     summary = summarize(runs, args.rtol)
     args.out.mkdir(parents=True, exist_ok=True)
+    summary["recommended"] = recommend(summary)
     (args.out / "study.json").write_text(json.dumps(summary, indent=1) + "\n")
     (args.out / "results.md").write_text(markdown(summary, references))
     figure(runs, summary, args.out)
