@@ -34,8 +34,8 @@ CONCEPTS = ("controller", "structural", "global")
 #: optimizers in the order of the table: deterministic first, then stochastic
 ORDER = ("lbfgsb", "slsqp", "trust_constr", "newton", "multistart", "multistart_clustered", "screen", "cmaes",
          "cmaes_bipop", "de", "dual_annealing")
-#: one colour per optimizer (matplotlib's tab10), the same in every panel
-COLOR = {name: f"C{i}" for i, name in enumerate(ORDER)}
+#: one colour per optimizer (matplotlib's ten, then black), the same in every panel
+COLOR = {name: f"C{i}" if i < 10 else "k" for i, name in enumerate(ORDER)}
 KIND = {"lbfgsb": "deterministic", "slsqp": "deterministic", "trust_constr": "deterministic",
         "newton": "deterministic", "multistart": "deterministic, multi-start",
         "multistart_clustered": "deterministic, multi-start", "screen": "screen + polish", "cmaes": "stochastic",
@@ -263,7 +263,7 @@ def figure(runs: list[dict], summary: dict, out: Path) -> Path:
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), frameon=False)
     fig.suptitle(f"Best psi against simulations: median over seeds, quartile band; dotted: success band ({rtol:g})",
                  fontsize=10)
-    fig.tight_layout(rect=(0, 0.05, 1, 0.96))
+    fig.tight_layout(rect=(0, 0.08, 1, 0.96))
     path = out / "convergence.png"
     save(fig, path)
     return path
