@@ -260,3 +260,25 @@ def test_screen_and_multistart_compose_from_the_command_line():
                           "optimizer.method=SLSQP"])
     opt = instantiate(cfg.optimizer)
     assert (opt.sampler, opt.cluster_radius, opt.method) == ("sobol", 0.05, "SLSQP")
+
+
+def test_a_failing_solve_leaves_no_start_waiting():
+    """An error in the coordinating thread (the solve, a callback) ends every start's thread and is raised."""
+    import threading
+
+    from tsopt.optim.batched import polish_batched
+
+    pr = wells.problem()
+    solve, calls = pr.evaluate_with_grad, []
+
+    def failing(U):
+        calls.append(len(U))
+        if len(calls) == 3:
+            raise RuntimeError("the solver broke")
+        return solve(U)
+
+    pr.evaluate_with_grad = failing
+    with pytest.raises(RuntimeError, match="the solver broke"):
+        polish_batched(pr, wells.minima() + 0.05, name="failing-polish", maxfun=50)
+    assert len(calls) == 3
+    assert not [t for t in threading.enumerate() if t.name.startswith("failing-polish")]

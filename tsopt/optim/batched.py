@@ -36,6 +36,10 @@ class _Dropped(Exception):  # noqa: N818 -- a control-flow signal, not an error
     """Raised inside a start's objective to end its scipy loop: the start is in a found basin."""
 
 
+class _Stopped(Exception):  # noqa: N818
+    """Raised inside a start's objective when the coordinating thread failed: the start ends."""
+
+
 class _OutOfBudget(Exception):  # noqa: N818
     """Raised inside a start's objective: the run's ``max_simulations`` cannot hold its question."""
 
@@ -163,47 +167,57 @@ def polish_batched(
         th.start()
     best = {"psi": math.inf, "x": X0[0].copy(), "start": 0}
     rounds = 0
-    while True:
-        with cv:
-            cv.wait_for(lambda: len(asked) + len(finished) == k)
-            if len(finished) == k:
-                break
-            batch = dict(asked)
-            asked.clear()
-        ids = sorted(batch)
-        if max_simulations is not None and problem.n_simulations - sims0 + len(ids) > max_simulations:
-            for i in ids:
-                replies[i] = _OutOfBudget(f"budget reached (max_simulations={max_simulations})")
-                events[i].set()
-            continue
-        U = np.stack([batch[i] for i in ids])
-        ev = problem.evaluate_with_grad(U)
-        for j, i in enumerate(ids):
-            if ev.failed[j]:
-                replies[i] = (problem.failure_penalty, np.zeros(h))
+    try:
+        while True:
+            with cv:
+                cv.wait_for(lambda: len(asked) + len(finished) == k)
+                if len(finished) == k:
+                    break
+                batch = dict(asked)
+                asked.clear()
+            ids = sorted(batch)
+            if max_simulations is not None and problem.n_simulations - sims0 + len(ids) > max_simulations:
+                for i in ids:
+                    replies[i] = _OutOfBudget(f"budget reached (max_simulations={max_simulations})")
+                    events[i].set()
                 continue
-            psi = float(ev.psi[j])
-            replies[i] = (psi, np.asarray(ev.grad[j], dtype=float))
-            if first_psi[i] is None:
-                first_psi[i] = psi
-            if psi < own_best[i][0]:
-                own_best[i] = (psi, U[j].copy())
-            if psi < best["psi"]:
-                best.update(psi=psi, x=U[j].copy(), start=i)
-        if cluster_radius > 0:
-            _drop_clustered(ids, own_best, finished, cluster_radius, replies, dropped)
-        rounds += 1
-        entry = {"iteration": len(history) + 1, "n_simulations": problem.n_simulations, "psi_best": finite(best["psi"]),
-                 "elapsed_s": round(time.perf_counter() - t0, 3)}
-        history.append(entry)
-        problem.notify(name, entry)
-        if on_round is not None:
-            on_round(entry)
-        log.info("[%s %s] round %3d  %d of %d starts asked (%d dropped)  sims %4d  best psi %.10g (start %d)  (%.1f s)",
-                 problem.name, name, rounds, len(ids), k, len(dropped), problem.n_simulations, best["psi"],
-                 best["start"], time.perf_counter() - t0)
-        for i in ids:
+            U = np.stack([batch[i] for i in ids])
+            ev = problem.evaluate_with_grad(U)
+            for j, i in enumerate(ids):
+                if ev.failed[j]:
+                    replies[i] = (problem.failure_penalty, np.zeros(h))
+                    continue
+                psi = float(ev.psi[j])
+                replies[i] = (psi, np.asarray(ev.grad[j], dtype=float))
+                if first_psi[i] is None:
+                    first_psi[i] = psi
+                if psi < own_best[i][0]:
+                    own_best[i] = (psi, U[j].copy())
+                if psi < best["psi"]:
+                    best.update(psi=psi, x=U[j].copy(), start=i)
+            if cluster_radius > 0:
+                _drop_clustered(ids, own_best, finished, cluster_radius, replies, dropped)
+            rounds += 1
+            entry = {"iteration": len(history) + 1, "n_simulations": problem.n_simulations, "psi_best": finite(best["psi"]),
+                     "elapsed_s": round(time.perf_counter() - t0, 3)}
+            history.append(entry)
+            problem.notify(name, entry)
+            if on_round is not None:
+                on_round(entry)
+            log.info("[%s %s] round %3d  %d of %d starts asked (%d dropped)  sims %4d  best psi %.10g (start %d)  (%.1f s)",
+                     problem.name, name, rounds, len(ids), k, len(dropped), problem.n_simulations, best["psi"],
+                     best["start"], time.perf_counter() - t0)
+            for i in ids:
+                events[i].set()
+    except BaseException:
+        # the solve or a callback raised (an error, KeyboardInterrupt): release every waiting start
+        # so that no thread is left blocked on its event, then re-raise
+        for i in range(k):
+            replies[i] = _Stopped("the coordinating thread stopped")
             events[i].set()
+        for th in threads:
+            th.join()
+        raise
     for th in threads:
         th.join()
     errors = [v for v in finished.values() if isinstance(v, BaseException)]
