@@ -251,6 +251,7 @@ def test_traces_that_differ_only_in_their_constants_share_the_values_kernel(pend
     """Which parameters carry tangents (the trace's constants: a quantity that is a design
     parameter in one study and frozen in another) shapes the forward-mode kernels only: the values
     and complex-step kernels are the same code, one module. Counted, not timed."""
+    THETA.bind(pendulum)  # as simulate does; alone in a worker, no earlier solve has bound it
     values = pendulum.values()
     p = pendulum.prepare(values)
     free, frozen = trace(pendulum, THETA, p), trace(pendulum, THETA, p, constants=["c", "d"])
