@@ -8,14 +8,10 @@ import pytest
 import wells
 from hydra.utils import instantiate
 from hydra_config import compose_config
+from test_optim import untimed
 
 import tsopt
 from tsopt.optim.population import CMAES, minimize_lockstep
-
-
-def untimed(history):
-    return [{k: v for k, v in h.items() if k != "elapsed_s"} for h in history]
-
 
 # -- CMA-ES restarts --------------------------------------------------------------------------------
 

@@ -29,7 +29,32 @@ from tsopt.optim.problem import DesignProblem
 log = logging.getLogger("tsopt")
 
 #: the local methods a batched multi-start runs (scipy's names)
-LOCAL_METHODS = {"L-BFGS-B": "L-BFGS-B", "SLSQP": "SLSQP"}
+LOCAL_METHODS = ("L-BFGS-B", "SLSQP")
+
+
+def lbfgsb_options(ftol: float, gtol: float, maxfun: int) -> dict:
+    """L-BFGS-B's options but ``maxiter``: one definition, so that each start of a batched
+    multi-start is the L-BFGS-B :class:`tsopt.optim.scipy_family.LBFGSB` runs."""
+    return {"ftol": ftol, "gtol": gtol, "maxfun": maxfun}
+
+
+def check_local(owner: str, method: str, cluster_radius: float) -> tuple[str, float]:
+    """``(method, cluster_radius)`` of a search built on :func:`polish_batched`, checked; errors
+    name ``owner.key`` as a config spells it."""
+    if method not in LOCAL_METHODS:
+        raise ValueError(f"{owner}.method='{method}' is unknown; allowed: {list(LOCAL_METHODS)}")
+    if not 0 <= float(cluster_radius) < 1:
+        raise ValueError(f"{owner}.cluster_radius={cluster_radius} must be in [0, 1) (scaled units)")
+    return method, float(cluster_radius)
+
+
+def _append_entry(problem: DesignProblem, name: str, history: list[dict], best: float, t0: float) -> dict:
+    """One history entry (iterations counted from 1), appended and handed to the problem's callbacks."""
+    entry = {"iteration": len(history) + 1, "n_simulations": problem.n_simulations, "psi_best": finite(best),
+             "elapsed_s": round(time.perf_counter() - t0, 3)}
+    history.append(entry)
+    problem.notify(name, entry)
+    return entry
 
 
 class _Dropped(Exception):  # noqa: N818 -- a control-flow signal, not an error
@@ -69,7 +94,7 @@ class PolishOutcome:
 
 def _scipy_options(method: str, maxiter: int, ftol: float, gtol: float, maxfun: int) -> dict:
     if method == "L-BFGS-B":
-        return {"maxiter": maxiter, "ftol": ftol, "gtol": gtol, "maxfun": maxfun}
+        return {"maxiter": maxiter, **lbfgsb_options(ftol, gtol, maxfun)}
     return {"maxiter": maxiter, "ftol": ftol}
 
 
@@ -106,8 +131,7 @@ def polish_batched(
 
     The problem's counters are not reset here (a caller that screened first keeps its count).
     """
-    if method not in LOCAL_METHODS:
-        raise ValueError(f"{name}.method='{method}' is unknown; allowed: {list(LOCAL_METHODS)}")
+    check_local(name, method, cluster_radius)
     X0 = np.atleast_2d(np.asarray(X0, dtype=float))
     k, h = X0.shape
     t0 = time.perf_counter() if t0 is None else t0
@@ -198,10 +222,7 @@ def polish_batched(
             if cluster_radius > 0:
                 _drop_clustered(ids, own_best, finished, cluster_radius, replies, dropped)
             rounds += 1
-            entry = {"iteration": len(history) + 1, "n_simulations": problem.n_simulations, "psi_best": finite(best["psi"]),
-                     "elapsed_s": round(time.perf_counter() - t0, 3)}
-            history.append(entry)
-            problem.notify(name, entry)
+            entry = _append_entry(problem, name, history, best["psi"], t0)
             if on_round is not None:
                 on_round(entry)
             log.info("[%s %s] round %3d  %d of %d starts asked (%d dropped)  sims %4d  best psi %.10g (start %d)  (%.1f s)",
@@ -324,12 +345,7 @@ class Screen(AbstractOptimizer):
         if not 0 <= float(min_distance) < math.sqrt(3):
             raise ValueError(f"screen.min_distance={min_distance} must be in [0, sqrt(3)) (scaled units)")
         self.min_distance = float(min_distance)
-        if not 0 <= float(cluster_radius) < 1:
-            raise ValueError(f"screen.cluster_radius={cluster_radius} must be in [0, 1) (scaled units)")
-        self.cluster_radius = float(cluster_radius)
-        if method not in LOCAL_METHODS:
-            raise ValueError(f"screen.method='{method}' is unknown; allowed: {list(LOCAL_METHODS)}")
-        self.method = method
+        self.method, self.cluster_radius = check_local("screen", method, cluster_radius)
         self.maxiter = positive_int("screen", "maxiter", maxiter)
         self.maxfun = positive_int("screen", "maxfun", maxfun)
         self.ftol, self.gtol = float(ftol), float(gtol)
@@ -355,21 +371,19 @@ class Screen(AbstractOptimizer):
         for lo in range(0, len(U), self.batch):
             psi[lo:lo + self.batch] = problem.evaluate(U[lo:lo + self.batch])
             best = min(best, float(np.min(psi[lo:lo + self.batch])))
-            entry = {"iteration": len(history) + 1, "n_simulations": problem.n_simulations, "psi_best": finite(best),
-                     "elapsed_s": round(time.perf_counter() - t0, 3)}
-            history.append(entry)
-            problem.notify(self.name, entry)
+            _append_entry(problem, self.name, history, best, t0)
             log.info("[%s screen] screened %d of %d  best psi %.10g  (%.1f s)", problem.name, min(lo + self.batch, len(U)),
                      len(U), best, time.perf_counter() - t0)
         psi0 = float(psi[0])
-        order = distinct_minima(U, np.where(np.isfinite(psi), psi, math.inf), self.min_distance, limit=self.n_polish)
+        ranked = np.where(np.isfinite(psi), psi, math.inf)
+        order = distinct_minima(U, ranked, self.min_distance, limit=self.n_polish)
         picks = U[order]
         budget = None if self.max_simulations is None else self.max_simulations - problem.n_simulations
         out = polish_batched(problem, picks, name=self.name, method=self.method, maxiter=self.maxiter, ftol=self.ftol,
                              gtol=self.gtol, maxfun=self.maxfun, cluster_radius=self.cluster_radius,
                              max_simulations=budget, history=history, t0=t0)
         x, fx = out.x, out.psi
-        i_screen = int(np.argmin(np.where(np.isfinite(psi), psi, math.inf)))
+        i_screen = int(np.argmin(ranked))
         if psi[i_screen] < fx:  # a screened point below every polished one (a polish that failed)
             x, fx = U[i_screen], float(psi[i_screen])
         for s, j in zip(out.starts, order):

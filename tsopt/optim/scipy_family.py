@@ -22,6 +22,7 @@ import numpy as np
 from scipy.optimize import BFGS, Bounds, NonlinearConstraint, minimize
 
 from tsopt.optim.base import AbstractOptimizer, BudgetSpent, bounds_only, finite, positive_int
+from tsopt.optim.batched import check_local, lbfgsb_options, polish_batched, sobol_points
 from tsopt.optim.constraints import VIOLATION_TOL, ConstraintSet
 from tsopt.optim.hessian import METHODS as HESSIAN_METHODS
 from tsopt.optim.hessian import resolve as resolve_hessian
@@ -178,12 +179,6 @@ class ScipyMethod:
 
 def _budget_reason(maxiter: int, maxfun: int) -> str:
     return f"budget reached (maxiter={maxiter}, maxfun={maxfun})"
-
-
-def _lbfgsb_options(ftol: float, gtol: float, maxfun: int) -> dict:
-    """L-BFGS-B's options but ``maxiter``: one definition, so that each start of
-    :class:`MultiStartLBFGSB` is the L-BFGS-B :class:`LBFGSB` runs."""
-    return {"ftol": ftol, "gtol": gtol, "maxfun": maxfun}
 
 
 # -- the driver -----------------------------------------------------------------------------------
@@ -352,7 +347,7 @@ class LBFGSB(AbstractOptimizer):
         self.ftol, self.gtol = float(ftol), float(gtol)
 
     def minimize(self, problem, x0=None, checkpoint=None, resume: dict | None = None):
-        spec = ScipyMethod("L-BFGS-B", self.maxiter, _lbfgsb_options(self.ftol, self.gtol, self.maxfun),
+        spec = ScipyMethod("L-BFGS-B", self.maxiter, lbfgsb_options(self.ftol, self.gtol, self.maxfun),
                            SimulationBudget(self.maxfun), _budget_reason(self.maxiter, self.maxfun))
         return minimize_scipy(self, spec, problem, x0, checkpoint, resume)
 
@@ -505,8 +500,6 @@ class MultiStartLBFGSB(AbstractOptimizer):
     def __init__(self, n_starts: int = 64, seed: int = 1, maxiter: int = 100, ftol: float = 1e-9, gtol: float = 1e-6,
                  maxfun: int = 150, sampler: str = "sobol", method: str = "L-BFGS-B", cluster_radius: float = 0.05,
                  max_simulations: int | None = None) -> None:
-        from tsopt.optim.batched import LOCAL_METHODS
-
         self.n_starts = positive_int("multistart", "n_starts", n_starts)
         self.seed = positive_int("multistart", "seed", seed)
         self.maxiter = positive_int("multistart", "maxiter", maxiter)
@@ -514,12 +507,8 @@ class MultiStartLBFGSB(AbstractOptimizer):
         self.ftol, self.gtol = float(ftol), float(gtol)
         if sampler not in self.SAMPLERS:
             raise ValueError(f"multistart.sampler='{sampler}' is unknown; allowed: {list(self.SAMPLERS)}")
-        if method not in LOCAL_METHODS:
-            raise ValueError(f"multistart.method='{method}' is unknown; allowed: {list(LOCAL_METHODS)}")
-        self.sampler, self.method = sampler, method
-        if not 0 <= float(cluster_radius) < 1:
-            raise ValueError(f"multistart.cluster_radius={cluster_radius} must be in [0, 1) (scaled units)")
-        self.cluster_radius = float(cluster_radius)
+        self.sampler = sampler
+        self.method, self.cluster_radius = check_local("multistart", method, cluster_radius)
         self.max_simulations = None if max_simulations is None else positive_int("multistart", "max_simulations", max_simulations)
         if self.max_simulations is not None and self.max_simulations < self.n_starts:
             raise ValueError(f"multistart.max_simulations={max_simulations} cannot hold one round of the "
@@ -527,8 +516,6 @@ class MultiStartLBFGSB(AbstractOptimizer):
 
     def starts(self, problem: DesignProblem, x0=None) -> np.ndarray:
         """``(n_starts, h)``: the nominal design first, then the sampler's points."""
-        from tsopt.optim.batched import sobol_points
-
         first = problem.space.start() if x0 is None else np.asarray(x0, dtype=float)
         n, d = self.n_starts - 1, problem.dim
         if n == 0:
@@ -544,8 +531,6 @@ class MultiStartLBFGSB(AbstractOptimizer):
         return np.vstack([first[None], np.asarray(rest, dtype=float).reshape(-1, d)])
 
     def minimize(self, problem, x0=None, checkpoint=None, resume=None):
-        from tsopt.optim.batched import polish_batched
-
         bounds_only(self, problem)
         if resume is not None:
             raise ValueError("multistart: scipy cannot restore its L-BFGS-B states; start the run afresh")

@@ -277,26 +277,31 @@ def load(traced: TracedModel, mode: str):
     with _LOCK:  # the first jvp_source adds the chain-rule factors to the trace's graph
         if key not in _MODULES:
             source = module_source(traced, mode)
-            if _module_name(source) in _BY_NAME:
-                _MODULES[key] = _BY_NAME[_module_name(source)]
-                return _MODULES[key]
-            # one process compiles a kernel, the others wait and load its cache (parallel test
-            # workers, a joblib sweep's jobs): the same machine code, compiled once
-            t0 = time.perf_counter()
-            with _compile_lock(source):
-                module = _import(source)
-                try:
-                    _warm(module, mode, len(traced.keys))
-                except Exception as err:  # whatever numba's loader raised on a bad file: repair, once
-                    removed = _evict(module)
-                    log.warning("kernel cache: %s could not be loaded (%s: %s); removed %s and compiling it again",
-                                module.__file__, type(err).__name__, err, [str(f) for f in removed] or "nothing")
-                    module = _import(source)
-                    _warm(module, mode, len(traced.keys))
-            log.debug("kernel %s (%s, %d states): ready in %.2f s (compiled, or read from numba's cache in %s)",
-                      module.__name__, mode, traced.n, time.perf_counter() - t0, Path(module.__file__).parent)
-            _MODULES[key] = _BY_NAME[module.__name__] = module
+            name = _module_name(source)
+            if name not in _BY_NAME:  # traces that differ only in constants share one module
+                _BY_NAME[name] = _build(source, traced, mode)
+            _MODULES[key] = _BY_NAME[name]
         return _MODULES[key]
+
+
+def _build(source: str, traced: TracedModel, mode: str):
+    """Import (and so compile, or read from numba's cache) the module of ``source`` and warm it."""
+    # one process compiles a kernel, the others wait and load its cache (parallel test
+    # workers, a joblib sweep's jobs): the same machine code, compiled once
+    t0 = time.perf_counter()
+    with _compile_lock(source):
+        module = _import(source)
+        try:
+            _warm(module, mode, len(traced.keys))
+        except Exception as err:  # whatever numba's loader raised on a bad file: repair, once
+            removed = _evict(module)
+            log.warning("kernel cache: %s could not be loaded (%s: %s); removed %s and compiling it again",
+                        module.__file__, type(err).__name__, err, [str(f) for f in removed] or "nothing")
+            module = _import(source)
+            _warm(module, mode, len(traced.keys))
+    log.debug("kernel %s (%s, %d states): ready in %.2f s (compiled, or read from numba's cache in %s)",
+              module.__name__, mode, traced.n, time.perf_counter() - t0, Path(module.__file__).parent)
+    return module
 
 
 @contextlib.contextmanager
