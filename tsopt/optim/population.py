@@ -185,7 +185,6 @@ class CMAESRun:
         # the evaluations this run asked for (the start's included): the restarts' and the budget's
         # decisions use this count, not the problem's counters, so that a replay repeats them
         self.evaluations = 1
-        self.generations = 0
         # pycma's fmin bookkeeping of the restarts (irun, runs_with_small, small_i, large_i)
         self.irun, self.runs_with_small, self.small_evals, self.large_evals = 0, 0, [], []
         self.runs: list[dict] = []  # each finished strategy's record (the first run, then the restarts)
@@ -208,13 +207,18 @@ class CMAESRun:
             opts["maxstd"] = math.inf
         self.es = self._cma.CMAEvolutionStrategy(np.asarray(x0, dtype=float).tolist(), sigma0, opts)
         self.kind, self.run_x0, self.run_sigma0, self.run_evals0 = kind, np.array(x0, dtype=float), sigma0, self.evaluations
-        self.run_best, self.run_generations = math.inf, 0
+        self.run_best = math.inf
         # constraints: pycma's augmented Lagrangian turns (psi, g) into the fitness it is told;
         # psi of the population is evaluated in one batch first, the AL looks it up per member
         self._psi_of: dict[bytes, float] = {}
         self.al = (self._cma.ConstrainedFitnessAL(lambda x: self._psi_of[np.asarray(x, dtype=float).tobytes()],
                                                   problem.constraints.pycma_g, archives=False, logging=0)
                    if len(problem.constraints) else None)
+
+    @property
+    def generations(self) -> int:
+        """Generations told so far, over all restarts (one fitness list each)."""
+        return len(self.fitness)
 
     def ask(self) -> np.ndarray:
         X = np.array(self.es.ask())
@@ -226,8 +230,6 @@ class CMAESRun:
         self.es.tell(list(X), f)
         self.fitness.append(f)
         self.evaluations += len(f)
-        self.generations += 1
-        self.run_generations += 1
         if self.al is None:
             self.run_best = min(self.run_best, min(f))
 
@@ -305,7 +307,7 @@ class CMAESRun:
             (self.small_evals if self.kind in ("first", "small") else self.large_evals).append(evals)
         self.runs.append({
             "run": self.irun, "kind": self.kind, "popsize": int(self.es.popsize), "sigma0": self.run_sigma0,
-            "x0": self.run_x0.tolist(), "generations": self.run_generations, "evaluations": evals,
+            "x0": self.run_x0.tolist(), "generations": self.es.countiter, "evaluations": evals,
             "psi_best": finite(self.run_best), "stop_reason": ", ".join(f"{k}={v}" for k, v in stop.items()),
         })
         self.irun += 1
